@@ -1,0 +1,56 @@
+"""jaxgran: a differentiable, vectorised JAX simulator of frictional granular matter.
+
+Reduced units throughout: length = small-disk diameter, mass = disk mass. The library never
+changes ``jax.config``; enable float64 yourself (``jax.config.update("jax_enable_x64",
+True)``) when you need it, as the CLI and the tests do.
+
+Layout (one responsibility per module):
+  contact/   geometry, Hertz–Mindlin and Hooke laws, Coulomb cap with reset ratio
+  walls      the four flat walls and their geometry
+  neighbors  half pair lists over jax-md with history remapped by pair key
+  forces     total forces, torques, wall forces, stress and energies of one configuration
+  integrate  velocity Verlet, critical time step
+  relax/     FIRE and damped MD under lax.while_loop, convergence criteria
+  stress     Love–Weber stress, pressure, packing fraction
+  engine     host drivers: overflow reallocation, status -> errors
+  packing    random starting configurations
+  io/        LAMMPS reference runner and data files
+"""
+
+from jaxgran import status
+from jaxgran.contact import ContactModel, ContactParams, contact_params
+from jaxgran.engine import relax, simulate, stack_pair_lists
+from jaxgran.forces import ForceResult, compute_forces
+from jaxgran.integrate import (
+    check_time_step,
+    critical_time_step,
+    initial_state,
+    velocity_verlet,
+    verlet_step,
+)
+from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.packing import Packing, bidisperse_radii, pair_list_fns, random_packing
+from jaxgran.particles import Particles, make_particles
+from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, Tolerance, damped_relax
+from jaxgran.relax import fire_relax
+from jaxgran.state import Dissipation, State, System
+from jaxgran.stress import (
+    love_weber_stress,
+    packing_fraction,
+    pressure,
+    stress_trace,
+    wall_pressure,
+)
+from jaxgran.walls import Walls, displace_walls, make_walls
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ContactModel", "ContactParams", "DampedConfig", "Dissipation", "FireConfig",
+    "ForceResult", "Packing", "PairList", "PairListFns", "Particles", "RelaxResult", "State",
+    "System", "Tolerance", "Walls", "bidisperse_radii", "check_time_step", "compute_forces",
+    "contact_params", "critical_time_step", "damped_relax", "displace_walls", "fire_relax",
+    "initial_state", "love_weber_stress", "make_particles", "make_walls", "packing_fraction",
+    "pair_list_fns", "pressure", "random_packing", "relax", "simulate", "stack_pair_lists",
+    "status", "stress_trace", "velocity_verlet", "verlet_step", "wall_pressure",
+]

@@ -1,0 +1,168 @@
+"""Host-side drivers: compile once, run, reallocate on overflow, turn status into errors.
+
+Everything inside is pure JAX; this module is the only place that looks at a status on the
+host, grows a buffer, warns or raises. A relaxation or an MD chunk that overflowed is redone
+from its input with larger buffers, so no contact is ever dropped.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran._dataclass import replace
+from jaxgran.contact import ContactModel
+from jaxgran.integrate import check_time_step, verlet_step
+from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, damped_relax, fire_relax
+from jaxgran.state import State, System
+from jaxgran import status as st
+
+MAX_REALLOCATIONS = 8
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_relax(model, pair_fns, config, batched: bool):
+    method = fire_relax if isinstance(config, FireConfig) else damped_relax
+    fn = functools.partial(method, model, pair_fns, config)
+    return jax.jit(jax.vmap(fn) if batched else fn)
+
+
+def check_relax_config(model, config, system: System, overlap: float) -> None:
+    """Refuse, before any work, a time step above the stability bound at ``overlap``."""
+    params = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1)[0], system.params)
+    particles = system.particles
+    if np.ndim(particles.radius) > 1:
+        particles = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1), particles)
+    dt = config.dt_max if isinstance(config, FireConfig) else config.dt
+    check_time_step(dt, model, params, particles, overlap)
+
+
+def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, state: State,
+          *, throw: bool = False, overlap: float = 1e-2) -> RelaxResult:
+    """Relax one configuration (or a batch, when ``state.position`` has a leading axis).
+
+    Args:
+      model, pair_fns, config: static description (``FireConfig`` or ``DampedConfig``).
+      system, state: the configuration; a batch is stacked along a leading axis.
+      throw: raise :class:`~jaxgran.status.NotConvergedError` if not converged; otherwise
+        warn and return the flagged result.
+      overlap: the largest overlap the time step must stay stable at.
+
+    Returns:
+      The :class:`~jaxgran.relax.RelaxResult` (check ``status`` per member).
+
+    Raises:
+      NonFiniteError: a NaN or infinity appeared; the message names it and what to change.
+      ValueError: the configuration is invalid (e.g. time step above the bound).
+    """
+    batched = state.position.ndim == 3
+    check_relax_config(model, config, system, overlap)
+    fn = _compiled_relax(model, pair_fns, config, batched)
+    for _ in range(MAX_REALLOCATIONS):
+        result = fn(system, state)
+        codes = np.atleast_1d(np.asarray(result.status))
+        if not np.any(codes == st.OVERFLOW):
+            break
+        state = replace(state, pairs=_grow(pair_fns, state, result.state.pairs, batched))
+    else:
+        raise st.RelaxationError("neighbour list still overflows after "
+                                 f"{MAX_REALLOCATIONS} reallocations")
+    _raise_on_status(codes, result, config)
+    if np.any(codes == st.MAX_STEPS):
+        message = (f"{int(np.sum(codes == st.MAX_STEPS))} of {codes.size} relaxations did not "
+                   f"converge: {st.ADVICE[st.MAX_STEPS]}")
+        if throw:
+            raise st.NotConvergedError(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=2)
+    return result
+
+
+def _raise_on_status(codes, result, config):
+    bad = np.flatnonzero(codes == st.NON_FINITE)
+    if bad.size:
+        k = int(bad[0])
+        iterations = np.atleast_1d(np.asarray(result.iterations))[k]
+        overlap = np.atleast_1d(np.asarray(result.max_overlap))[k]
+        dt = config.dt_max if isinstance(config, FireConfig) else config.dt
+        where = "force, position or velocity" + (f" in member {k}" if codes.size > 1 else "")
+        raise st.NonFiniteError(st.non_finite_message(where, int(iterations), float(overlap),
+                                                      dt))
+
+
+def _grow(pair_fns: PairListFns, state_in: State, overflowed: PairList, batched: bool):
+    """Grow the lists of ``state_in`` (one or a batch) past the overflow in ``overflowed``."""
+    if not batched:
+        return pair_fns.grow(state_in.position, overflowed, previous=state_in.pairs)
+    size = state_in.position.shape[0]
+    members = [jax.tree_util.tree_map(lambda x, k=k: x[k], overflowed) for k in range(size)]
+    grown = [pair_fns.grow(state_in.position[k], members[k],
+                           previous=jax.tree_util.tree_map(lambda x, k=k: x[k], state_in.pairs))
+             for k in range(size)]
+    return stack_pair_lists(pair_fns, [state_in.position[k] for k in range(size)], grown)
+
+
+def stack_pair_lists(pair_fns: PairListFns, positions, lists) -> PairList:
+    """Reallocate ``lists`` to one common capacity and stack them for ``vmap``."""
+    caps = [PairListFns.capacities(p) for p in lists]
+    capacity = max(c[0] for c in caps)
+    cell = max(c[1] for c in caps)
+    same = [pair_fns.allocate(x, previous=p, min_capacity=capacity, min_cell_capacity=cell,
+                              history_dtype=p.history.dtype)
+            for x, p in zip(positions, lists)]
+    caps = {PairListFns.capacities(p) for p in same}
+    if len(caps) != 1:  # a member grew past the others while reallocating: once more
+        return stack_pair_lists(pair_fns, positions, same)
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *same)
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_chunk(model, pair_fns, dt, global_damping, steps):
+    def chunk(system, state):
+        def body(s, _):
+            s, result = verlet_step(model, pair_fns, system, s, dt, global_damping)
+            return s, result.slip_energy
+        state, _ = jax.lax.scan(body, state, None, length=steps)
+        return state
+    return jax.jit(chunk)
+
+
+def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: State,
+             n_steps: int, *, dt: float, global_damping: float = 0.0,
+             record_every: int | None = None, overlap: float = 1e-2):
+    """Run ``n_steps`` of velocity Verlet, recording a snapshot every ``record_every``.
+
+    Each chunk of ``record_every`` steps is one compiled ``lax.scan``; a chunk whose list
+    overflowed is redone from its start with a larger list.
+
+    Returns:
+      ``(final_state, snapshots)`` where snapshots is a list of states (host copies), the
+      first being the input state.
+    """
+    particles = jax.tree_util.tree_map(np.asarray, system.particles)
+    params = jax.tree_util.tree_map(np.asarray, system.params)
+    check_time_step(dt, model, params, particles, overlap)
+    record_every = record_every or n_steps
+    if n_steps % record_every:
+        raise ValueError(f"n_steps={n_steps} must be a multiple of record_every={record_every}")
+    fn = _compiled_chunk(model, pair_fns, float(dt), float(global_damping), int(record_every))
+    snapshots = [state]
+    for _ in range(n_steps // record_every):
+        for _ in range(MAX_REALLOCATIONS):
+            new = fn(system, state)
+            if not bool(new.pairs.overflow):
+                break
+            state = replace(state, pairs=pair_fns.grow(state.position, new.pairs,
+                                                       previous=state.pairs))
+        else:
+            raise st.RelaxationError("neighbour list still overflows after reallocation")
+        if not bool(jnp.all(jnp.isfinite(new.position)) & jnp.all(jnp.isfinite(new.force))):
+            raise st.NonFiniteError(st.non_finite_message(
+                "position or force", len(snapshots) * record_every, float("nan"), dt))
+        state = new
+        snapshots.append(state)
+    return state, snapshots

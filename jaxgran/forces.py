@@ -1,0 +1,196 @@
+"""Total forces and torques on every disk from disk–disk and disk–wall contacts.
+
+One evaluation gathers the pairs of the half list, runs the contact law once per pair
+(Newton's third law by construction), scatters with segment sums, and adds the N x 4
+disk–wall contacts, which need no list. It also returns what a step row needs: wall forces,
+Love–Weber stress, contact counts and energies.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxgran._dataclass import pytree_dataclass
+from jaxgran.contact import ContactModel, ContactParams, contact_law, pair_geometry, tangent
+from jaxgran.contact import wall_geometry
+from jaxgran.particles import Particles
+from jaxgran.stress import love_weber_stress
+from jaxgran.walls import Walls, wall_gaps, wall_normals, wall_velocities
+
+
+@pytree_dataclass
+class ForceResult:
+    """Everything one force evaluation produces.
+
+    Fields:
+      force: (N, 2) total contact force on each disk.
+      torque: (N,) total contact torque on each disk (z).
+      pair_history: (C,) new tangential history per pair slot.
+      wall_history: (N, 4) new tangential history per disk–wall contact.
+      wall_force: (4, 2) force the disks exert on each wall (x_lo, x_hi, y_lo, y_hi).
+      stress: (2, 2) Love–Weber stress (compression positive).
+      boundary_stress: (2, 2) stress from the wall contacts alone, -(1/V) sum x_c F over
+        contact points x_c on the walls (all force components, friction included). At
+        mechanical equilibrium it equals ``stress``.
+      num_contacts: () disk–disk contacts.
+      num_wall_contacts: () disk–wall contacts.
+      num_sliding: () contacts (both kinds) at the Coulomb limit.
+      mean_contact_force: () mean normal force over all contacts (0 if none).
+      max_overlap: () largest overlap (disk–disk or disk–wall), 0 if none.
+      normal_energy: () elastic normal energy of all contacts.
+      tangential_energy: () elastic tangential energy of all contacts.
+      slip_energy: () tangential energy removed by slip resets in this evaluation.
+      damping_power: () power dissipated by contact dashpots.
+    """
+
+    force: jnp.ndarray
+    torque: jnp.ndarray
+    pair_history: jnp.ndarray
+    wall_history: jnp.ndarray
+    wall_force: jnp.ndarray
+    stress: jnp.ndarray
+    boundary_stress: jnp.ndarray
+    num_contacts: jnp.ndarray
+    num_wall_contacts: jnp.ndarray
+    num_sliding: jnp.ndarray
+    mean_contact_force: jnp.ndarray
+    max_overlap: jnp.ndarray
+    normal_energy: jnp.ndarray
+    tangential_energy: jnp.ndarray
+    slip_energy: jnp.ndarray
+    damping_power: jnp.ndarray
+
+
+def pair_contacts(model, params, particles, position, velocity, angular_velocity, idx,
+                  history, dt):
+    """Per-slot geometry and law output for the pair list ``idx`` (2, C).
+
+    Returns:
+      ``(geometry, law)``: a ContactGeometry and a ContactForce with batch shape (C,).
+    """
+    n = position.shape[0]
+    valid = idx[0] < n
+    i = jnp.where(valid, idx[0], 0)
+    j = jnp.where(valid, idx[1], 0)
+    geometry = pair_geometry(
+        model,
+        position[i] - position[j],
+        velocity[i] - velocity[j],
+        angular_velocity[i],
+        angular_velocity[j],
+        particles.radius[i],
+        particles.radius[j],
+        particles.mass[i],
+        particles.mass[j],
+        valid,
+    )
+    law = contact_law(model, params, geometry, history, dt, params.mu)
+    return geometry, law
+
+
+def wall_contacts(model, params, particles, walls, position, velocity, angular_velocity,
+                  history, dt):
+    """Per (disk, wall) geometry and law output, batch shape (N, 4)."""
+    dtype = position.dtype
+    normals = jnp.broadcast_to(wall_normals(dtype), (position.shape[0], 4, 2))
+    v_rel = velocity[:, None, :] - wall_velocities(walls)[None, :, :]
+    geometry = wall_geometry(
+        model,
+        wall_gaps(walls, position),
+        normals,
+        v_rel,
+        angular_velocity[:, None],
+        particles.radius[:, None],
+        particles.mass[:, None],
+    )
+    law = contact_law(model, params, geometry, history, dt, params.mu_wall)
+    return geometry, law
+
+
+def _force_vectors(geometry, law):
+    """Force on disk i as a vector: F_n n + F_t t."""
+    return (law.normal_force[..., None] * geometry.normal
+            + law.tangential_force[..., None] * tangent(geometry.normal))
+
+
+def compute_forces(
+    model: ContactModel,
+    params: ContactParams,
+    particles: Particles,
+    walls: Walls,
+    position: jnp.ndarray,
+    velocity: jnp.ndarray,
+    angular_velocity: jnp.ndarray,
+    idx: jnp.ndarray,
+    pair_history: jnp.ndarray,
+    wall_history: jnp.ndarray,
+    dt=0.0,
+) -> ForceResult:
+    """Forces, torques and new histories for one configuration.
+
+    Args:
+      model, params: the contact law.
+      particles: radii and masses.
+      walls: wall positions and velocities.
+      position, velocity, angular_velocity: (N, 2), (N, 2), (N,).
+      idx: (2, C) half pair list (empty slots hold N).
+      pair_history, wall_history: (C,) and (N, 4) tangential histories.
+      dt: time over which the histories advance with the relative tangential velocity;
+        0 gives a pure force evaluation that leaves the history unchanged.
+
+    Returns:
+      A :class:`ForceResult`.
+    """
+    n = position.shape[0]
+    pg, pl = pair_contacts(model, params, particles, position, velocity, angular_velocity,
+                           idx, pair_history, dt)
+    wg, wl = wall_contacts(model, params, particles, walls, position, velocity,
+                           angular_velocity, wall_history, dt)
+    pair_f = _force_vectors(pg, pl)
+    wall_f = _force_vectors(wg, wl)
+    valid = idx[0] < n
+    seg_i = jnp.where(valid, idx[0], n)
+    seg_j = jnp.where(valid, idx[1], n)
+    # One segment sum over both ends of every pair: each pair is evaluated once.
+    segments = jnp.concatenate([seg_i, seg_j])
+    force = jax.ops.segment_sum(jnp.concatenate([pair_f, -pair_f]), segments,
+                                num_segments=n + 1)[:n]
+    force = force + jnp.sum(wall_f, axis=1)
+    if model.friction:
+        torque = jax.ops.segment_sum(
+            jnp.concatenate([-pg.arm_i * pl.tangential_force,
+                             -pg.arm_j * pl.tangential_force]),
+            segments, num_segments=n + 1)[:n]
+        torque = torque + jnp.sum(-wg.arm_i * wl.tangential_force, axis=1)
+    else:
+        torque = jnp.zeros(n, position.dtype)
+    stress = (love_weber_stress(pg.branch, pair_f, pg.touching, walls.area)
+              + love_weber_stress(wg.branch, wall_f, wg.touching, walls.area))
+    contact_point = position[:, None, :] - wg.branch
+    boundary_stress = -love_weber_stress(contact_point, wall_f, wg.touching, walls.area)
+    num_contacts = jnp.sum(pg.touching)
+    num_wall = jnp.sum(wg.touching)
+    total = num_contacts + num_wall
+    normal_sum = jnp.sum(pl.normal_force) + jnp.sum(wl.normal_force)
+    max_overlap = jnp.maximum(
+        jnp.max(jnp.where(pg.touching, pg.overlap, 0.0), initial=0.0),
+        jnp.max(jnp.where(wg.touching, wg.overlap, 0.0), initial=0.0))
+    return ForceResult(
+        force=force,
+        torque=torque,
+        pair_history=pl.history,
+        wall_history=wl.history,
+        wall_force=-jnp.sum(wall_f, axis=0),
+        stress=stress,
+        boundary_stress=boundary_stress,
+        num_contacts=num_contacts,
+        num_wall_contacts=num_wall,
+        num_sliding=jnp.sum(pl.sliding) + jnp.sum(wl.sliding),
+        mean_contact_force=jnp.where(total > 0, normal_sum / jnp.maximum(total, 1), 0.0),
+        max_overlap=max_overlap,
+        normal_energy=jnp.sum(pl.normal_energy) + jnp.sum(wl.normal_energy),
+        tangential_energy=jnp.sum(pl.tangential_energy) + jnp.sum(wl.tangential_energy),
+        slip_energy=jnp.sum(pl.slip_energy) + jnp.sum(wl.slip_energy),
+        damping_power=jnp.sum(pl.damping_power) + jnp.sum(wl.damping_power),
+    )

@@ -1,0 +1,177 @@
+"""Velocity Verlet for translation and rotation, and the critical time step.
+
+Forces are evaluated after the drift, with the half-step velocities (the LAMMPS cycle), so
+the tangential history advances as ``t += dt v_t(n + 1/2)``: a midpoint rule, second order,
+the same rule the positions follow. Global viscous damping, when on, adds
+``-gamma_g m v`` and ``-gamma_g I w`` (a damping *rate*; LAMMPS ``fix viscous`` multiplies
+by the mass-independent gamma, identical for the seed's unit masses).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran._dataclass import replace as _replace
+from jaxgran.contact import ContactModel, ContactParams
+from jaxgran.forces import ForceResult, compute_forces
+from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.particles import Particles
+from jaxgran.state import Dissipation, State, System
+
+
+class Integrator(NamedTuple):
+    """``init_fn(system, position, ...) -> State`` and ``step_fn(system, state) -> (State,
+    ForceResult)``."""
+
+    init_fn: Callable
+    step_fn: Callable
+
+
+def evaluate(model: ContactModel, system: System, state: State, pairs: PairList, dt):
+    """Contact forces at ``state``'s positions and velocities with ``pairs``."""
+    return compute_forces(model, system.params, system.particles, system.walls,
+                          state.position, state.velocity, state.angular_velocity,
+                          pairs.idx, pairs.history, state.wall_history, dt)
+
+
+def initial_state(model: ContactModel, system: System, position, pairs: PairList,
+                  velocity=None, angular_velocity=None, wall_history=None) -> State:
+    """A state at ``position`` with forces evaluated (no history update), as LAMMPS setup."""
+    position = jnp.asarray(position)
+    n = position.shape[0]
+    zeros2 = jnp.zeros_like(position)
+    state = State(
+        position=position,
+        velocity=zeros2 if velocity is None else jnp.asarray(velocity, position.dtype),
+        angular_velocity=(jnp.zeros(n, position.dtype) if angular_velocity is None
+                          else jnp.asarray(angular_velocity, position.dtype)),
+        force=zeros2,
+        torque=jnp.zeros(n, position.dtype),
+        pairs=pairs,
+        wall_history=(jnp.zeros((n, 4), position.dtype) if wall_history is None
+                      else jnp.asarray(wall_history, position.dtype)),
+        dissipation=Dissipation.zeros(position.dtype),
+    )
+    if not model.friction:
+        state = _replace(state, angular_velocity=jnp.zeros(n, position.dtype))
+    result = evaluate(model, system, state, pairs, 0.0)
+    return _replace(state, force=result.force, torque=result.torque)
+
+
+def velocity_verlet(model: ContactModel, pair_fns: PairListFns, dt, *,
+                    global_damping=0.0) -> Integrator:
+    """Velocity Verlet with neighbour-list updates and history remapping.
+
+    Args:
+      model: static contact switches.
+      pair_fns: pair-list factory (decides when to rebuild).
+      dt: time step (a leaf; check it with :func:`check_time_step` on the host first).
+      global_damping: viscous damping rate gamma_g (0: none).
+
+    Returns:
+      An :class:`Integrator`. ``step_fn`` also returns the step's :class:`ForceResult`.
+
+    Example:
+      >>> init_fn, step_fn = velocity_verlet(ContactModel(), pair_fns, 1e-4)
+      >>> state = init_fn(system, position, pairs)
+      >>> state, result = step_fn(system, state)
+    """
+
+    def init_fn(system, position, pairs, velocity=None, angular_velocity=None):
+        return initial_state(model, system, position, pairs, velocity, angular_velocity)
+
+    def step_fn(system: System, state: State):
+        return verlet_step(model, pair_fns, system, state, dt, global_damping)
+
+    return Integrator(init_fn, step_fn)
+
+
+def verlet_step(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
+    """One velocity-Verlet step; returns ``(new_state, force_result)``."""
+    particles = system.particles
+    mass = particles.mass[:, None]
+    inertia = particles.inertia
+    velocity = state.velocity + 0.5 * dt * state.force / mass
+    position = state.position + dt * velocity
+    if model.friction:
+        angular_velocity = state.angular_velocity + 0.5 * dt * state.torque / inertia
+    else:
+        angular_velocity = state.angular_velocity
+    pairs = pair_fns.update(position, state.pairs, friction=model.friction)
+    half = _replace(state, position=position, velocity=velocity,
+                    angular_velocity=angular_velocity)
+    result = evaluate(model, system, half, pairs, dt)
+    force = result.force - global_damping * mass * velocity
+    torque = result.torque - global_damping * inertia * angular_velocity
+    global_power = global_damping * (jnp.sum(mass * velocity**2)
+                                     + jnp.sum(inertia * angular_velocity**2))
+    velocity = velocity + 0.5 * dt * force / mass
+    if model.friction:
+        angular_velocity = angular_velocity + 0.5 * dt * torque / inertia
+    pairs = _replace(pairs, history=result.pair_history)
+    new = State(
+        position=position,
+        velocity=velocity,
+        angular_velocity=angular_velocity,
+        force=force,
+        torque=torque,
+        pairs=pairs,
+        wall_history=result.wall_history,
+        dissipation=state.dissipation.add(result.slip_energy, dt * result.damping_power,
+                                          dt * global_power),
+    )
+    return new, result
+
+
+def critical_time_step(model: ContactModel, params: ContactParams, particles: Particles,
+                       overlap: float) -> float:
+    """Stability bound 2 / omega_max of Verlet for the stiffest single contact (host side).
+
+    Bounded over every disk–disk and disk–wall contact at ``overlap``: normal stiffness dF/d delta = 1.5 k_n' sqrt(R delta) (Hertz) or k_n' (Hooke), over
+    m_eff; the tangential mode couples sliding and rolling, 1/m + R^2/I = 3/m per disk, so
+    omega_t^2 = 3 k_t' a / m_eff. Disks with many contacts are stiffer than one contact:
+    production runs use a fraction (0.05 to 0.2) of this bound.
+
+    Args:
+      overlap: the largest overlap the run will see (reduced units).
+    """
+    radius = np.asarray(particles.radius, float)
+    mass = np.asarray(particles.mass, float)
+    k_n, k_t = float(params.k_n), float(params.k_t)
+    # A bound over all contacts: the largest radius in sqrt(delta R) with the lightest
+    # disk-disk effective mass m_min / 2.
+    r_max = radius.max()
+    m_eff = 0.5 * mass.min()
+    if model.normal == "hertz":
+        a = np.sqrt(max(overlap, 0.0) * r_max)
+        k_normal = 1.5 * k_n * a
+    else:
+        a = 1.0
+        k_normal = k_n
+    omega_sq = k_normal / m_eff
+    if model.friction:
+        omega_sq = max(omega_sq, 3.0 * k_t * a / m_eff)
+    if omega_sq <= 0:
+        return float("inf")
+    return 2.0 / float(np.sqrt(omega_sq))
+
+
+def check_time_step(dt: float, model, params, particles, overlap: float) -> float:
+    """Refuse a ``dt`` above the stability bound; returns the bound.
+
+    Raises:
+      ValueError: naming the bound and the overlap it was computed at.
+    """
+    bound = critical_time_step(model, params, particles, overlap)
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"time step dt={dt!r} must be finite and > 0")
+    if dt > bound:
+        raise ValueError(
+            f"time step dt={dt:.3g} exceeds the Verlet stability bound {bound:.3g} of the "
+            f"stiffest contact at overlap {overlap:.3g} (k_n={float(params.k_n):.3g}, "
+            f"k_t={float(params.k_t):.3g}); use dt <= {0.1 * bound:.3g} (0.1 of the bound)")
+    return bound
+

@@ -1,0 +1,246 @@
+"""Half pair lists over jax-md neighbour lists, with contact history that belongs to a pair.
+
+jax-md's ``OrderedSparse`` list stores each pair once (i < j) in a fixed-capacity buffer.
+When it is rebuilt, slots are reordered; the tangential history of a contact lives in the
+slot, so after every rebuild it is *remapped by pair key* ``i * N + j`` (sort the old keys,
+binary-search the new ones). A contact that survives a rebuild keeps its history exactly.
+No contact can leave the list while touching: the list holds every pair within
+``2 R_max + skin`` and is rebuilt before any disk moves more than ``skin / 2``.
+
+Overflow of jax-md's fixed buffers (neighbour or cell list) sets a sticky flag inside
+``jit``; the host then reallocates with more room and redoes the work
+(:func:`jaxgran.engine` does this), so a contact is never dropped silently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+from jaxgran._dataclass import pytree_dataclass
+
+ListMode = Literal["skin", "always", "all_pairs"]
+
+
+@pytree_dataclass
+class PairList:
+    """Candidate pairs and their contact history. Capacity C is static.
+
+    Fields:
+      idx: (2, C) int pair indices, first < second; empty slots hold N.
+      history: (C,) elastic tangential displacement of each slot's pair.
+      reference_position: (N, 2) positions at the last rebuild.
+      overflow: () bool, sticky: a buffer overflowed since allocation.
+      rebuilds: () int, number of rebuilds since allocation.
+      neighbors: the jax-md ``NeighborList`` (None for the all-pairs reference).
+    """
+
+    idx: jnp.ndarray
+    history: jnp.ndarray
+    reference_position: jnp.ndarray
+    overflow: jnp.ndarray
+    rebuilds: jnp.ndarray
+    neighbors: object = None
+
+    @property
+    def capacity(self) -> int:
+        return self.idx.shape[-1]
+
+
+def pair_keys(idx: jnp.ndarray, num_particles: int) -> jnp.ndarray:
+    """Key ``i * N + j`` of each slot; empty slots get the largest key of their dtype."""
+    i, j = idx[0], idx[1]
+    valid = i < num_particles
+    dtype = jnp.int64 if idx.dtype == jnp.int64 else jnp.int32
+    key = i.astype(dtype) * num_particles + j.astype(dtype)
+    return jnp.where(valid, key, jnp.iinfo(dtype).max)
+
+
+def remap_history(old_idx, old_history, new_idx, num_particles: int) -> jnp.ndarray:
+    """History of each pair of ``new_idx`` looked up by pair key in ``(old_idx, old_history)``.
+
+    Pairs absent from the old list start at zero (a new contact has no history).
+    Capacities of the old and new list may differ (a reallocation).
+    """
+    old_key = pair_keys(old_idx, num_particles)
+    new_key = pair_keys(new_idx, num_particles)
+    order = jnp.argsort(old_key)
+    sorted_key = old_key[order]
+    pos = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, old_key.shape[0] - 1)
+    found = (sorted_key[pos] == new_key) & (new_idx[0] < num_particles)
+    return jnp.where(found, old_history[order[pos]], jnp.zeros((), old_history.dtype))
+
+
+def _canonical(idx: jnp.ndarray, num_particles: int) -> jnp.ndarray:
+    """Order each pair (min, max) and mark empty slots with N in both rows."""
+    i = jnp.minimum(idx[0], idx[1])
+    j = jnp.maximum(idx[0], idx[1])
+    valid = (idx[0] < num_particles) & (idx[1] < num_particles)
+    return jnp.stack([jnp.where(valid, i, num_particles), jnp.where(valid, j, num_particles)])
+
+
+@dataclasses.dataclass(frozen=True)
+class PairListFns:
+    """Factory for pair lists: ``allocate`` on the host, ``update`` inside ``jit``.
+
+    Attributes:
+      box: (2,) extent of the cell-list box.
+      offset: (2,) added to positions before they reach jax-md, so that the region disks
+        can occupy, from ``-offset`` to ``box - offset``, lies inside the cell-list box.
+      max_diameter: largest disk diameter: pairs interact within it.
+      skin: extra list radius; the list is rebuilt when a disk moved more than skin / 2.
+      mode: ``"skin"`` (rebuild when needed), ``"always"`` (rebuild every update) or
+        ``"all_pairs"`` (a fixed list of all N(N-1)/2 pairs: the O(N^2) reference for tests).
+      capacity_multiplier: head-room of the jax-md buffers at allocation.
+    """
+
+    box: tuple
+    max_diameter: float
+    offset: tuple = (0.0, 0.0)
+    skin: float = 0.3
+    mode: ListMode = "skin"
+    capacity_multiplier: float = 1.5
+
+    def __post_init__(self):
+        if self.mode not in ("skin", "always", "all_pairs"):
+            raise ValueError(f"pair-list mode {self.mode!r}: use 'skin', 'always' or 'all_pairs'")
+        if not self.skin > 0:
+            raise ValueError(f"neighbour skin {self.skin!r} must be > 0")
+
+    def _jax_md_fns(self):
+        # dr_threshold = 0 makes jax-md's update rebuild unconditionally: the rebuild decision
+        # is ours (a batch-wide decision is then possible, see docs/performance).
+        return partition.neighbor_list(
+            space.free()[0],
+            jnp.asarray(self.box),
+            self.max_diameter + self.skin,
+            dr_threshold=0.0,
+            capacity_multiplier=self.capacity_multiplier,
+            format=partition.OrderedSparse,
+        )
+
+    def allocate(self, position, *, previous: PairList | None = None,
+                 min_capacity: int = 0, min_cell_capacity: int = 0,
+                 history_dtype=None) -> PairList:
+        """Build a list for ``position`` on the host (not inside ``jit``).
+
+        Args:
+          position: (N, 2) positions.
+          previous: a list whose history is carried over by pair key (reallocation).
+          min_capacity: pair capacity at least this large (to share one shape in a batch).
+          min_cell_capacity: cell-list capacity at least this large (same purpose).
+          history_dtype: dtype of the history (default: that of ``position``).
+
+        Returns:
+          A new :class:`PairList` that has not overflowed.
+        """
+        position = jnp.asarray(position)
+        n = position.shape[0]
+        if n * (n + 1) >= np.iinfo(np.int32).max and not jax.config.jax_enable_x64:
+            raise ValueError(f"N={n} disks need 64-bit pair keys: enable jax_enable_x64")
+        dtype = history_dtype or position.dtype
+        if self.mode == "all_pairs":
+            i, j = np.triu_indices(n, k=1)
+            idx = np.stack([i, j]).astype(np.int32)
+            if idx.shape[1] < min_capacity:
+                pad = np.full((2, min_capacity - idx.shape[1]), n, np.int32)
+                idx = np.concatenate([idx, pad], axis=1)
+            idx = jnp.asarray(idx)
+            nbrs = None
+        else:
+            nbrs = self._jax_md_fns().allocate(self._shift(position))
+            capacity = max(nbrs.max_occupancy, min_capacity)
+            cell_capacity = nbrs.cell_list_capacity
+            if cell_capacity is not None:
+                cell_capacity = max(cell_capacity, min_cell_capacity)
+            while (nbrs.did_buffer_overflow or capacity != nbrs.max_occupancy
+                   or cell_capacity != nbrs.cell_list_capacity):
+                code = int(nbrs.error.code)
+                if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
+                    capacity = 2 * capacity
+                if cell_capacity is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
+                    cell_capacity = 2 * cell_capacity
+                nbrs = _resize(nbrs, capacity, cell_capacity, self._shift(position))
+            idx = _canonical(nbrs.idx, n)
+        history = jnp.zeros(idx.shape[1], dtype)
+        if previous is not None:
+            history = remap_history(previous.idx, previous.history, idx, n).astype(dtype)
+        return PairList(idx=idx, history=history, reference_position=position,
+                        overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
+                        neighbors=nbrs)
+
+    @staticmethod
+    def capacities(pairs: PairList) -> tuple[int, int]:
+        """(pair capacity, cell-list capacity or 0) of a list."""
+        nbrs = pairs.neighbors
+        cell = 0 if nbrs is None or nbrs.cell_list_capacity is None else nbrs.cell_list_capacity
+        return pairs.capacity, cell
+
+    def grow(self, position, overflowed: PairList, *, previous: PairList) -> PairList:
+        """Reallocate after an overflow: double whichever buffer overflowed.
+
+        Args:
+          position: (N, 2) positions the work restarts from.
+          overflowed: the list that reported the overflow (its error says which buffer).
+          previous: the list at ``position``, whose history is carried over by pair key.
+        """
+        nbrs = overflowed.neighbors
+        if nbrs is None:
+            raise RuntimeError("the all-pairs list cannot overflow")
+        code = int(nbrs.error.code)
+        capacity, cell_capacity = self.capacities(overflowed)
+        if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
+            capacity = 2 * capacity
+        if code & partition.PEC.CELL_LIST_OVERFLOW:
+            cell_capacity = 2 * cell_capacity
+        return self.allocate(position, previous=previous, min_capacity=capacity,
+                             min_cell_capacity=cell_capacity,
+                             history_dtype=previous.history.dtype)
+
+    def _shift(self, position):
+        return position + jnp.asarray(self.offset, position.dtype)
+
+    def needs_rebuild(self, position, pairs: PairList) -> jnp.ndarray:
+        """True when some disk moved more than skin / 2 since the last rebuild."""
+        if self.mode == "all_pairs":
+            return jnp.zeros((), bool)
+        if self.mode == "always":
+            return jnp.ones((), bool)
+        moved_sq = jnp.sum((position - pairs.reference_position) ** 2, axis=-1)
+        return jnp.max(moved_sq) > (0.5 * self.skin) ** 2
+
+    def rebuild(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
+        """Rebuild now (inside ``jit``), carrying the history over by pair key."""
+        if self.mode == "all_pairs":
+            return pairs
+        n = position.shape[0]
+        nbrs = pairs.neighbors.update(self._shift(position))
+        idx = _canonical(nbrs.idx, n)
+        history = (remap_history(pairs.idx, pairs.history, idx, n) if friction
+                   else pairs.history)
+        return PairList(idx=idx, history=history, reference_position=position,
+                        overflow=pairs.overflow | (nbrs.did_buffer_overflow != 0),
+                        rebuilds=pairs.rebuilds + 1, neighbors=nbrs)
+
+    def update(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
+        """Rebuild if needed (``lax.cond``), else return ``pairs`` unchanged."""
+        if self.mode == "all_pairs":
+            return pairs
+        return jax.lax.cond(
+            self.needs_rebuild(position, pairs),
+            lambda p: self.rebuild(position, p, friction=friction),
+            lambda p: p,
+            pairs,
+        )
+
+
+def _resize(nbrs, capacity: int, cell_capacity, position):
+    """Rebuild a jax-md list with the given static capacities (host side)."""
+    grown = dataclasses.replace(nbrs, max_occupancy=capacity, cell_list_capacity=cell_capacity,
+                                error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
+    return grown.update(position)

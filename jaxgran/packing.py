@@ -1,0 +1,121 @@
+"""Random bidisperse packings between walls (the starting configurations).
+
+Equal numbers of small (diameter 1) and large (diameter ``size_ratio``) unit-mass disks are
+placed uniformly at random in a box of aspect ``aspect`` = L_x / L_y sized to the requested
+packing fraction, then their overlaps are relaxed with frictionless FIRE. Reproducible from
+``seed``. The seed's box is 57 x 102 (aspect 0.559) with compression along x.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran.contact import ContactModel, contact_params
+from jaxgran.integrate import critical_time_step, initial_state
+from jaxgran.neighbors import PairListFns
+from jaxgran.particles import Particles, make_particles
+from jaxgran.relax import FireConfig, Tolerance
+from jaxgran.state import System
+from jaxgran.walls import Walls, make_walls
+
+SEED_ASPECT = 57.0 / 102.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Packing:
+    """A configuration on the host: numpy arrays, ready to be trained.
+
+    Attributes:
+      position: (N, 2) disk centres.
+      radius: (N,) radii.
+      mass: (N,) masses.
+      lo, hi: (2,) wall positions (x_lo, y_lo) and (x_hi, y_hi).
+      seed: the random seed it was made from (None if loaded).
+    """
+
+    position: np.ndarray
+    radius: np.ndarray
+    mass: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    seed: int | None = None
+
+    def particles(self, dtype=None) -> Particles:
+        return make_particles(self.radius, self.mass, dtype)
+
+    def walls(self, dtype=None) -> Walls:
+        return make_walls(self.lo, self.hi, dtype)
+
+
+def bidisperse_radii(n: int, size_ratio: float = 1.4) -> np.ndarray:
+    """Radii of n disks, half of diameter 1 and half of diameter ``size_ratio``
+    (alternating, so any prefix is balanced)."""
+    if n < 2:
+        raise ValueError(f"a bidisperse packing needs n >= 2 disks, got {n}")
+    return np.where(np.arange(n) % 2 == 0, 0.5, 0.5 * size_ratio)
+
+
+def random_packing(n: int, *, phi: float = 0.78, aspect: float = SEED_ASPECT,
+                   seed: int = 0, size_ratio: float = 1.4, radius=None,
+                   max_steps: int = 100_000) -> Packing:
+    """Random disks between walls at packing fraction ``phi``, overlaps relaxed away.
+
+    Args:
+      n: number of disks.
+      phi: packing fraction sum(pi R^2) / (L_x L_y) of the box.
+      aspect: L_x / L_y.
+      seed: numpy random seed.
+      size_ratio: large / small diameter (ignored when ``radius`` is given).
+      radius: optional (n,) radii (e.g. a polydisperse set).
+      max_steps: FIRE budget for removing the overlaps.
+
+    Returns:
+      A :class:`Packing`; below jamming (phi < ~0.84) its disks barely touch.
+    """
+    if not 0 < phi < 0.95:
+        raise ValueError(f"phi={phi!r} must lie in (0, 0.95)")
+    if not aspect > 0:
+        raise ValueError(f"aspect={aspect!r} must be > 0")
+    radius = bidisperse_radii(n, size_ratio) if radius is None else np.asarray(radius, float)
+    area = np.pi * np.sum(radius**2) / phi
+    lengths = np.array([np.sqrt(area * aspect), np.sqrt(area / aspect)])
+    rng = np.random.default_rng(seed)
+    position = rng.uniform(radius[:, None], lengths[None, :] - radius[:, None], (n, 2))
+    position = _remove_overlaps(position, radius, lengths, max_steps)
+    return Packing(position=position, radius=radius, mass=np.ones(n), lo=np.zeros(2),
+                   hi=lengths, seed=seed)
+
+
+def _remove_overlaps(position, radius, lengths, max_steps):
+    from jaxgran.engine import relax  # the engine depends on this module's callers only
+
+    dtype = jnp.result_type(float)
+    model = ContactModel(normal="hooke", friction=False)
+    params = contact_params(k_n=1.0, k_t=0.0, dtype=dtype)
+    particles = make_particles(radius, dtype=dtype)
+    walls = make_walls(np.zeros(2), lengths, dtype)
+    pair_fns = pair_list_fns(lengths, radius)
+    system = System(params, particles, walls)
+    pos = jnp.asarray(position, dtype)
+    state = initial_state(model, system, pos, pair_fns.allocate(pos))
+    bound = critical_time_step(model, params, particles, 1.0)
+    config = FireConfig(dt_start=0.1 * bound, dt_max=0.5 * bound,
+                        tolerance=Tolerance(force_tolerance=1e-3, absolute_force=1e-4,
+                                            energy_floor=1e-8, max_steps=max_steps))
+    result = relax(model, pair_fns, config, system, state, overlap=1.0)
+    return np.asarray(result.state.position, float)
+
+
+def pair_list_fns(lengths, radius, *, skin: float = 0.3, mode: str = "skin",
+                  capacity_multiplier: float = 1.5) -> PairListFns:
+    """A pair-list factory whose cell-list box covers the walls' initial extent
+    ``[0, L]`` with a margin of one large diameter on every side."""
+    radius = np.asarray(radius, float)
+    margin = 2.0 * radius.max()
+    box = tuple(float(x) + 2.0 * margin for x in np.asarray(lengths, float))
+    return PairListFns(box=box, max_diameter=2.0 * float(radius.max()), offset=(margin, margin),
+                       skin=skin, mode=mode, capacity_multiplier=capacity_multiplier)

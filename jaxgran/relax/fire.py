@@ -1,0 +1,206 @@
+"""FIRE relaxation of translations and rotations together, under ``lax.while_loop``.
+
+Bitzek et al., PRL 97, 170201 (2006), with the FIRE 2.0 refinements of Guénolé et al.,
+Comput. Mater. Sci. 175, 109584 (2020): a delay before the step grows, a floor on the step,
+and a half step back when the power turns negative.
+
+Friction makes the energy landscape path dependent, so FIRE here is a dissipative dynamics,
+not a minimiser of a potential: every move updates the tangential histories with the
+relative tangential displacement it actually produces (``t += dt * v_t`` with the velocity
+that moved the disks, mixed or not). Contact damping sees the same velocities.
+
+The velocity mixing ``v <- (1 - alpha) v + alpha |v| F^`` is done in mass-weighted
+coordinates (``sqrt(m) v`` with ``F / sqrt(m)``, ``sqrt(I) w`` with ``tau / sqrt(I)``), which
+puts translations and rotations on the same footing without an arbitrary length scale.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.contact import ContactModel
+from jaxgran.forces import ForceResult
+from jaxgran.integrate import evaluate
+from jaxgran.neighbors import PairListFns
+from jaxgran.relax.convergence import Residual, Tolerance, is_converged, residual
+from jaxgran.state import State, System
+from jaxgran import status as st
+
+
+@dataclasses.dataclass(frozen=True)
+class FireConfig:
+    """FIRE constants (static). Time steps are absolute, in reduced time units.
+
+    Attributes:
+      dt_start, dt_max, dt_min: initial, largest and smallest step. ``dt_max`` must respect
+        the Verlet bound (:func:`jaxgran.integrate.critical_time_step`); the engine checks.
+      n_delay: steps with positive power before the step may grow.
+      f_inc, f_dec: growth and shrink factors of the step.
+      alpha_start, f_alpha: initial mixing and its decay factor.
+      n_negative_max: consecutive negative-power steps tolerated before giving up.
+      tolerance: convergence criteria and ``max_steps``.
+    """
+
+    dt_start: float
+    dt_max: float
+    dt_min: float = 0.0
+    n_delay: int = 20
+    f_inc: float = 1.1
+    f_dec: float = 0.5
+    alpha_start: float = 0.25
+    f_alpha: float = 0.99
+    n_negative_max: int = 2000
+    tolerance: Tolerance = Tolerance()
+
+    def __post_init__(self):
+        if not 0 < self.dt_start <= self.dt_max:
+            raise ValueError(f"FIRE needs 0 < dt_start <= dt_max, got dt_start="
+                             f"{self.dt_start!r}, dt_max={self.dt_max!r}")
+        if not 0 <= self.dt_min <= self.dt_start:
+            raise ValueError(f"FIRE needs 0 <= dt_min <= dt_start, got dt_min={self.dt_min!r}")
+        if not (self.f_inc > 1 and 0 < self.f_dec < 1 and 0 < self.f_alpha <= 1
+                and 0 < self.alpha_start < 1):
+            raise ValueError("FIRE needs f_inc > 1, 0 < f_dec < 1, 0 < f_alpha <= 1 and "
+                             "0 < alpha_start < 1")
+
+
+@pytree_dataclass
+class RelaxResult:
+    """Outcome of a relaxation.
+
+    Fields:
+      state: the final state (its velocities are the last ones of the relaxation).
+      forces: force evaluation at the final state without history update.
+      status: () int code (:mod:`jaxgran.status`).
+      iterations: () int, iterations (force evaluations) used.
+      residual: the :class:`Residual` at the end.
+      max_overlap: () largest overlap seen at the last evaluation.
+    """
+
+    state: State
+    forces: ForceResult
+    status: jnp.ndarray
+    iterations: jnp.ndarray
+    residual: Residual
+    max_overlap: jnp.ndarray
+
+
+@pytree_dataclass
+class _FireLoop:
+    state: State
+    forces: ForceResult
+    dt: jnp.ndarray
+    alpha: jnp.ndarray
+    n_positive: jnp.ndarray
+    n_negative: jnp.ndarray
+    iteration: jnp.ndarray
+    status: jnp.ndarray
+
+
+def _status(state, forces, pairs_overflow, res, tolerance, iteration, give_up):
+    finite = (jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(forces.force))
+              & jnp.all(jnp.isfinite(state.velocity)) & jnp.all(jnp.isfinite(forces.torque)))
+    code = jnp.where(is_converged(res, tolerance), st.CONVERGED, st.RUNNING)
+    code = jnp.where((iteration >= tolerance.max_steps) | give_up, jnp.where(
+        code == st.CONVERGED, code, st.MAX_STEPS), code)
+    code = jnp.where(pairs_overflow, st.OVERFLOW, code)
+    return jnp.where(finite, code, st.NON_FINITE)
+
+
+def fire_relax(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
+               system: System, state: State) -> RelaxResult:
+    """Relax ``state`` to mechanical equilibrium with FIRE (jit-able, vmap-able).
+
+    Args:
+      model: static contact switches.
+      pair_fns: pair-list factory (rebuilds inside the loop).
+      config: FIRE constants and tolerances.
+      system: params, particles, walls.
+      state: the starting state; its ``force`` and ``torque`` must be current.
+
+    Returns:
+      A :class:`RelaxResult`; check ``status`` (the host driver does).
+    """
+    particles = system.particles
+    mass = particles.mass[:, None]
+    inertia = particles.inertia
+    sqrt_m, sqrt_i = jnp.sqrt(mass), jnp.sqrt(inertia)
+    dtype = state.position.dtype
+    friction = model.friction
+
+    def power(s):
+        p = jnp.sum(s.force * s.velocity)
+        return p + jnp.sum(s.torque * s.angular_velocity) if friction else p
+
+    def body(loop: _FireLoop) -> _FireLoop:
+        s = loop.state
+        positive = power(s) > 0
+        n_positive = jnp.where(positive, loop.n_positive + 1, 0)
+        n_negative = jnp.where(positive, 0, loop.n_negative + 1)
+        grow = positive & (n_positive > config.n_delay)
+        dt = jnp.where(grow, jnp.minimum(loop.dt * config.f_inc, config.dt_max), loop.dt)
+        alpha = jnp.where(grow, loop.alpha * config.f_alpha, loop.alpha)
+        # FIRE 2.0: no shrinking during the initial delay.
+        shrink = (~positive) & (loop.iteration >= config.n_delay)
+        dt = jnp.where(shrink, jnp.maximum(dt * config.f_dec, config.dt_min), dt)
+        alpha = jnp.where(positive, alpha, config.alpha_start)
+        # On negative power: half step back, then restart from rest.
+        back = jnp.where(positive, 0.0, -0.5)
+        velocity = jnp.where(positive, s.velocity, 0.0)
+        omega = jnp.where(positive, s.angular_velocity, 0.0)
+        velocity = velocity + dt * s.force / mass
+        if friction:
+            omega = omega + dt * s.torque / inertia
+        u_norm = jnp.sqrt(jnp.sum((sqrt_m * velocity) ** 2) + jnp.sum((sqrt_i * omega) ** 2))
+        f_norm = jnp.sqrt(jnp.sum((s.force / sqrt_m) ** 2) + jnp.sum((s.torque / sqrt_i) ** 2))
+        scale = jnp.where(f_norm > 0, u_norm / jnp.where(f_norm > 0, f_norm, 1.0), 0.0)
+        velocity = (1 - alpha) * velocity + alpha * scale * s.force / mass
+        if friction:
+            omega = (1 - alpha) * omega + alpha * scale * s.torque / inertia
+        # The move of this iteration, as one velocity over dt: the history and the dashpots
+        # see the displacement that actually happens, including the half step back.
+        move_v = velocity + back * s.velocity
+        move_w = omega + back * s.angular_velocity if friction else omega
+        position = s.position + dt * move_v
+        pairs = pair_fns.update(position, s.pairs, friction=friction)
+        moving = replace(s, position=position, velocity=move_v, angular_velocity=move_w)
+        forces = evaluate(model, system, moving, pairs, dt)
+        new = State(
+            position=position,
+            velocity=velocity,
+            angular_velocity=omega,
+            force=forces.force,
+            torque=forces.torque,
+            pairs=replace(pairs, history=forces.pair_history),
+            wall_history=forces.wall_history,
+            dissipation=s.dissipation.add(forces.slip_energy, dt * forces.damping_power, 0.0),
+        )
+        iteration = loop.iteration + 1
+        res = residual(forces, new, particles, config.tolerance)
+        code = _status(new, forces, pairs.overflow, res, config.tolerance, iteration,
+                       n_negative > config.n_negative_max)
+        return _FireLoop(state=new, forces=forces, dt=dt, alpha=alpha, n_positive=n_positive,
+                         n_negative=n_negative, iteration=iteration, status=code)
+
+    first = evaluate(model, system, state, state.pairs, 0.0)
+    res0 = residual(first, state, particles, config.tolerance)
+    code0 = _status(state, first, state.pairs.overflow, res0, config.tolerance,
+                    jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    loop = _FireLoop(state=state, forces=first, dt=jnp.asarray(config.dt_start, dtype),
+                     alpha=jnp.asarray(config.alpha_start, dtype),
+                     n_positive=jnp.zeros((), jnp.int32), n_negative=jnp.zeros((), jnp.int32),
+                     iteration=jnp.zeros((), jnp.int32), status=code0)
+    loop = jax.lax.while_loop(lambda l: l.status == st.RUNNING, body, loop)
+    return finish(model, system, loop.state, loop.status, loop.iteration, config.tolerance)
+
+
+def finish(model, system, state, code, iterations, tolerance) -> RelaxResult:
+    """Evaluate the final state once more (dt = 0: history untouched) and package it."""
+    forces = evaluate(model, system, state, state.pairs, 0.0)
+    res = residual(forces, state, system.particles, tolerance)
+    return RelaxResult(state=state, forces=forces, status=code, iterations=iterations,
+                       residual=res, max_overlap=forces.max_overlap)
