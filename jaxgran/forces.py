@@ -84,6 +84,7 @@ def pair_contacts(model, params, particles, position, velocity, angular_velocity
         particles.mass[i],
         particles.mass[j],
         valid,
+        dt,
     )
     law = contact_law(model, params, geometry, history, dt, params.mu)
     return geometry, law
@@ -103,6 +104,7 @@ def wall_contacts(model, params, particles, walls, position, velocity, angular_v
         angular_velocity[:, None],
         particles.radius[:, None],
         particles.mass[:, None],
+        dt,
     )
     law = contact_law(model, params, geometry, history, dt, params.mu_wall)
     return geometry, law

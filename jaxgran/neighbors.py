@@ -15,6 +15,7 @@ Overflow of jax-md's fixed buffers (neighbour or cell list) sets a sticky flag i
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Literal
 
 import jax
@@ -77,11 +78,18 @@ def remap_history(old_idx, old_history, new_idx, num_particles: int) -> jnp.ndar
 
 
 def _canonical(idx: jnp.ndarray, num_particles: int) -> jnp.ndarray:
-    """Order each pair (min, max) and mark empty slots with N in both rows."""
+    """Order each pair (min, max), mark empty slots with N and sort slots by pair key.
+
+    Sorting makes the order in which contacts are summed independent of the rebuild
+    schedule: a list built now, one built earlier with extra non-touching pairs (which add
+    exact zeros) and the all-pairs list sum the same contacts in the same order, so their
+    trajectories agree to the last bit, not only to round-off.
+    """
     i = jnp.minimum(idx[0], idx[1])
     j = jnp.maximum(idx[0], idx[1])
     valid = (idx[0] < num_particles) & (idx[1] < num_particles)
-    return jnp.stack([jnp.where(valid, i, num_particles), jnp.where(valid, j, num_particles)])
+    pairs = jnp.stack([jnp.where(valid, i, num_particles), jnp.where(valid, j, num_particles)])
+    return pairs[:, jnp.argsort(pair_keys(pairs, num_particles))]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,16 +121,9 @@ class PairListFns:
             raise ValueError(f"neighbour skin {self.skin!r} must be > 0")
 
     def _jax_md_fns(self):
-        # dr_threshold = 0 makes jax-md's update rebuild unconditionally: the rebuild decision
-        # is ours (a batch-wide decision is then possible, see docs/performance).
-        return partition.neighbor_list(
-            space.free()[0],
-            jnp.asarray(self.box),
-            self.max_diameter + self.skin,
-            dr_threshold=0.0,
-            capacity_multiplier=self.capacity_multiplier,
-            format=partition.OrderedSparse,
-        )
+        return _jax_md_neighbor_fns(tuple(float(x) for x in self.box),
+                                    float(self.max_diameter + self.skin),
+                                    float(self.capacity_multiplier))
 
     def allocate(self, position, *, previous: PairList | None = None,
                  min_capacity: int = 0, min_cell_capacity: int = 0,
@@ -153,7 +154,8 @@ class PairListFns:
             idx = jnp.asarray(idx)
             nbrs = None
         else:
-            nbrs = self._jax_md_fns().allocate(self._shift(position))
+            nbrs = _shared_cell_list(self._jax_md_fns().allocate(self._shift(position)),
+                                     self.box, self.capacity_multiplier)
             capacity = max(nbrs.max_occupancy, min_capacity)
             cell_capacity = nbrs.cell_list_capacity
             if cell_capacity is not None:
@@ -237,6 +239,41 @@ class PairListFns:
             lambda p: p,
             pairs,
         )
+
+
+@functools.lru_cache(maxsize=None)
+def _jax_md_neighbor_fns(box: tuple, cutoff: float, capacity_multiplier: float):
+    """jax-md list functions, one set per geometry.
+
+    Cached because jax-md's lists carry these closures as static fields: the same closures
+    give the same tree structure, so lists of one geometry stack under ``vmap`` and a
+    reallocation to an already-seen capacity reuses the compiled program.
+    dr_threshold = 0 makes jax-md's update rebuild unconditionally: the rebuild decision is
+    ours, so it can be taken once for a whole batch (issue 4).
+    """
+    return partition.neighbor_list(
+        space.free()[0],
+        jnp.asarray(box),
+        cutoff,
+        dr_threshold=0.0,
+        capacity_multiplier=capacity_multiplier,
+        format=partition.OrderedSparse,
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def _cell_list_fns(box: tuple, cell_size: float, capacity_multiplier: float):
+    return partition.cell_list(jnp.asarray(box), cell_size, capacity_multiplier)
+
+
+def _shared_cell_list(nbrs, box, capacity_multiplier):
+    """Swap the cell-list closures jax-md made at allocation for a cached, equal set
+    (same reason as :func:`_jax_md_neighbor_fns`)."""
+    if nbrs.cell_list_fn is None:
+        return nbrs
+    fns = _cell_list_fns(tuple(float(x) for x in box), float(nbrs.cell_size),
+                         float(capacity_multiplier))
+    return dataclasses.replace(nbrs, cell_list_fn=fns)
 
 
 def _resize(nbrs, capacity: int, cell_capacity, position):

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxgran as jg
 from jaxgran.neighbors import remap_history
@@ -23,8 +24,9 @@ def _forces(model, params, particles, walls, position, velocity, omega, history,
                              history, jnp.zeros((2, 4), position.dtype), dt)
 
 
-def test_history_rotates_rigidly_with_the_pair(dtype):
-    model = jg.ContactModel()  # the SI's midpoint lever arms
+@pytest.mark.parametrize("update", ["endpoint", "midpoint"])
+def test_history_rotates_rigidly_with_the_pair(dtype, update):
+    model = jg.ContactModel(history_update=update)  # the SI's midpoint lever arms
     particles, walls, params, position = _pair(dtype)
     history = jnp.asarray([2e-3], dtype)  # a loaded contact, below the Coulomb limit
     omega_rigid = 0.3
@@ -43,14 +45,19 @@ def test_history_rotates_rigidly_with_the_pair(dtype):
                       history, dt)
         history = res.pair_history
     tol = 1e-5 if dtype == jnp.float32 else 1e-12
-    # no slip velocity at the contact point: the history is unchanged in the rotating frame
-    assert abs(float(history[0]) - 2e-3) < tol * 2e-3 * 500
+    # No slip velocity at the contact point: the history is unchanged in the rotating frame.
+    # The endpoint rule sees exactly zero; the midpoint rule takes the chord x(n+1) - dt v/2
+    # for the arc, an O(dt^2) error per unit time: dt |r| w (dt w / 2)^2 per step.
+    steps, dt_w, dist = 500, omega_rigid * dt, 1.2 - 0.01
+    bound = 0.0 if update == "endpoint" else 1.01 * steps * dt_w * dist * (dt_w / 2) ** 2
+    assert abs(float(history[0]) - 2e-3) <= bound + tol * 2e-3 * steps
     # the force on disk 0 turned with the pair by theta, with the same magnitude
     expected = f0.force[0] @ rot.T
-    np.testing.assert_allclose(res.force[0], expected, rtol=0,
-                               atol=tol * 500 * float(jnp.max(jnp.abs(f0.force))))
-    assert abs(float(res.force[0] @ res.force[0]) - float(f0.force[0] @ f0.force[0])) < (
-        tol * 500 * float(f0.force[0] @ f0.force[0]))
+    spring_drift = float(params.k_t) * np.sqrt(0.01 * 0.35 / 1.2) * bound
+    atol = tol * 500 * float(jnp.max(jnp.abs(f0.force))) + 1.01 * spring_drift
+    np.testing.assert_allclose(res.force[0], expected, rtol=0, atol=atol)
+    magnitude = float(jnp.linalg.norm(f0.force[0]))
+    assert abs(float(jnp.linalg.norm(res.force[0])) - magnitude) < atol
 
 
 def test_history_erased_on_separation_and_restarts_from_zero(dtype):

@@ -39,7 +39,7 @@ def configuration():
 
 
 def _jaxgran(cfg, n_steps):
-    model = jg.ContactModel(contact_point="lammps")
+    model = jg.ContactModel(contact_point="lammps", history_update="endpoint")
     params = jg.contact_params(**PARAMS, reset_ratio=1.0)
     particles = jg.make_particles(cfg["radius"])
     walls = jg.make_walls(cfg["lo"], cfg["hi"])

@@ -30,6 +30,9 @@ class ContactGeometry:
       m_eff: effective mass m_i m_j / (m_i + m_j) (m_i for a wall).
       normal_velocity: v_n.
       tangential_velocity: v_t along ``t = z x n`` at the contact point.
+      slip_velocity: the v_t that advances the history (``t += dt * slip_velocity``): v_t
+        at the midpoint configuration of the step, or ``tangential_velocity`` itself (see
+        ``ContactModel.history_update``).
       arm_i, arm_j: torque lever arms of disk i and of the partner (0 for a wall).
       branch: vector from the partner's centre (or the contact point on a wall) to the centre
         of disk i, shape ``S + (2,)``; it is the Love–Weber branch vector.
@@ -42,6 +45,7 @@ class ContactGeometry:
     m_eff: jnp.ndarray
     normal_velocity: jnp.ndarray
     tangential_velocity: jnp.ndarray
+    slip_velocity: jnp.ndarray
     arm_i: jnp.ndarray
     arm_j: jnp.ndarray
     branch: jnp.ndarray
@@ -51,6 +55,16 @@ class ContactGeometry:
 def tangent(normal: jnp.ndarray) -> jnp.ndarray:
     """``z x n`` for a 2D unit normal, shape-preserving."""
     return jnp.stack([-normal[..., 1], normal[..., 0]], axis=-1)
+
+
+def _normalize(r):
+    """(|r|, r / |r|) with the double-``where`` guard at r = 0 (normal (1, 0) there)."""
+    dist_sq = jnp.sum(r * r, axis=-1)
+    nonzero = dist_sq > 0
+    dist = jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, dist_sq, 1.0)), 0.0)
+    safe = jnp.where(nonzero, dist, 1.0)
+    normal = jnp.where(nonzero[..., None], r / safe[..., None], jnp.array([1.0, 0.0], r.dtype))
+    return dist, normal
 
 
 def pair_geometry(
@@ -64,19 +78,16 @@ def pair_geometry(
     mass_i: jnp.ndarray,
     mass_j: jnp.ndarray,
     valid: jnp.ndarray,
+    dt=0.0,
 ) -> ContactGeometry:
     """Geometry of disk–disk contacts from the separation ``r_ij = r_i - r_j``.
 
-    A coincident pair (|r_ij| = 0) is guarded with the double-``where`` so that neither the
-    value nor its gradient is NaN; such a pair is reported with normal (1, 0).
+    ``dt`` is the step that just moved the pair with relative velocity ``v_ij``; it places
+    the midpoint configuration used by ``history_update="midpoint"``. A coincident pair
+    (|r_ij| = 0) is guarded with the double-``where`` so that neither the value nor its
+    gradient is NaN; such a pair is reported with normal (1, 0).
     """
-    dist_sq = jnp.sum(r_ij * r_ij, axis=-1)
-    nonzero = dist_sq > 0
-    dist = jnp.sqrt(jnp.where(nonzero, dist_sq, 1.0))
-    dist = jnp.where(nonzero, dist, 0.0)
-    safe_dist = jnp.where(nonzero, dist, 1.0)
-    normal = jnp.where(nonzero[..., None], r_ij / safe_dist[..., None],
-                       jnp.array([1.0, 0.0], r_ij.dtype))
+    dist, normal = _normalize(r_ij)
     overlap = radius_i + radius_j - dist
     touching = valid & (overlap > 0)
     if model.contact_point == "midpoint":
@@ -88,13 +99,22 @@ def pair_geometry(
         arm_j = radius_j - 0.5 * overlap
     t = tangent(normal)
     rolling = vel_arm_i * angular_velocity_i + vel_arm_j * angular_velocity_j
+    tangential_velocity = jnp.sum(v_ij * t, axis=-1) - rolling
+    slip_velocity = tangential_velocity
+    if model.friction and model.history_update == "midpoint":
+        mid_dist, mid_normal = _normalize(r_ij - 0.5 * dt * v_ij)
+        if model.contact_point == "midpoint":
+            vel_arm_i = vel_arm_j = 0.5 * mid_dist
+        slip_velocity = (jnp.sum(v_ij * tangent(mid_normal), axis=-1)
+                         - (vel_arm_i * angular_velocity_i + vel_arm_j * angular_velocity_j))
     return ContactGeometry(
         overlap=overlap,
         normal=normal,
         r_eff=radius_i * radius_j / (radius_i + radius_j),
         m_eff=mass_i * mass_j / (mass_i + mass_j),
         normal_velocity=jnp.sum(v_ij * normal, axis=-1),
-        tangential_velocity=jnp.sum(v_ij * t, axis=-1) - rolling,
+        tangential_velocity=tangential_velocity,
+        slip_velocity=slip_velocity,
         arm_i=arm_i,
         arm_j=arm_j,
         branch=r_ij,
@@ -110,6 +130,7 @@ def wall_geometry(
     angular_velocity: jnp.ndarray,
     radius: jnp.ndarray,
     mass: jnp.ndarray,
+    dt=0.0,
 ) -> ContactGeometry:
     """Geometry of disk–wall contacts. The wall has infinite radius and mass.
 
@@ -118,6 +139,7 @@ def wall_geometry(
       normal: the wall's inward unit normal (points from the wall to the disk).
       v_rel: disk velocity minus wall velocity.
       angular_velocity, radius, mass: of the disk.
+      dt: the step that just moved the disk (for ``history_update="midpoint"``).
     """
     overlap = radius - gap
     touching = overlap > 0
@@ -128,13 +150,22 @@ def wall_geometry(
     else:  # LAMMPS fix wall/gran: both arms are the undeformed radius
         vel_arm = arm_i = radius
     t = tangent(normal)
+    normal_velocity = jnp.sum(v_rel * normal, axis=-1)
+    sliding = jnp.sum(v_rel * t, axis=-1)
+    tangential_velocity = sliding - vel_arm * angular_velocity
+    slip_velocity = tangential_velocity
+    if (model.friction and model.history_update == "midpoint"
+            and model.contact_point == "midpoint"):
+        # the wall's tangent is fixed; only the lever arm (the gap) changes over the step
+        slip_velocity = sliding - (gap - 0.5 * dt * normal_velocity) * angular_velocity
     return ContactGeometry(
         overlap=overlap,
         normal=normal,
         r_eff=radius,
         m_eff=mass,
-        normal_velocity=jnp.sum(v_rel * normal, axis=-1),
-        tangential_velocity=jnp.sum(v_rel * t, axis=-1) - vel_arm * angular_velocity,
+        normal_velocity=normal_velocity,
+        tangential_velocity=tangential_velocity,
+        slip_velocity=slip_velocity,
         arm_i=arm_i,
         arm_j=jnp.zeros_like(arm_i),
         branch=gap[..., None] * normal,

@@ -38,7 +38,10 @@ class ContactForce:
       sliding: True where the Coulomb cap was active this evaluation.
       normal_energy: elastic normal energy stored in the contact.
       tangential_energy: elastic tangential energy 0.5 k_t' a t^2 after the update.
-      slip_energy: tangential elastic energy removed by the slip reset this evaluation.
+      slip_energy: tangential elastic energy removed by the slip reset this evaluation,
+        plus, for the linear law, the energy a loaded contact releases when it opens (the
+        Coulomb slip that unloading to F_n = 0 forces; under Hertz–Mindlin the tangential
+        stiffness k_t' a vanishes at opening, so nothing is left to release).
       damping_power: power dissipated by the contact dashpots (>= 0 up to the clamp).
     """
 
@@ -90,7 +93,7 @@ def mindlin_tangential_force(params, geometry, a, history, dt):
     touching = geometry.touching
     k_t = params.k_t * a
     gamma_t = params.gamma_t * geometry.m_eff * a
-    trial = jnp.where(touching, history + dt * geometry.tangential_velocity, 0.0)
+    trial = jnp.where(touching, history + dt * geometry.slip_velocity, 0.0)
     damping = -gamma_t * geometry.tangential_velocity
     force_trial = -k_t * trial + damping
     return trial, force_trial, damping, k_t
@@ -160,6 +163,8 @@ def contact_law(
         params, geometry, a, history, dt)
     tangential, new_history, sliding, slip_energy = coulomb_cap(
         normal_total, trial, force_trial, damping_t, k_t, mu, params.reset_ratio, touching)
+    if model.normal == "hooke":
+        slip_energy = slip_energy + jnp.where(touching, 0.0, 0.5 * params.k_t * history**2)
     # After the cap the spring carries F_t minus the dashpot force, so the dashpot's power
     # is the same with and without a slip.
     damping_power = damping_power - damping_t * geometry.tangential_velocity

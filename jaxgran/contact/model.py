@@ -27,6 +27,7 @@ from jaxgran._dataclass import pytree_dataclass
 
 NormalLaw = Literal["hertz", "hooke"]
 ContactPoint = Literal["midpoint", "lammps"]
+HistoryUpdate = Literal["midpoint", "endpoint"]
 
 
 @pytree_dataclass
@@ -121,12 +122,20 @@ class ContactModel:
         velocity uses the arms R_i and R_j, the torque uses R_i - delta/2 and R_j - delta/2.
       limit_damping: clamp the total normal force at zero so a contact never attracts
         (LAMMPS keyword ``limit_damping``). On by default, as the issue requires.
+      history_update: how ``t += dt v_t`` is evaluated over a step that moved the disks
+        from x(n) to x(n+1) with velocity v(n+1/2). ``"midpoint"`` takes the tangent and
+        the lever arms at the midpoint configuration x(n+1/2) = x(n+1) - dt v / 2: the
+        increment is then second order, like the positions, and energy is conserved to
+        O(dt^2). ``"endpoint"`` takes them at x(n+1), which is first order and is what
+        LAMMPS does by default (without ``synchronized_verlet``); use it to compare with
+        LAMMPS.
     """
 
     normal: NormalLaw = "hertz"
     friction: bool = True
     contact_point: ContactPoint = "midpoint"
     limit_damping: bool = True
+    history_update: HistoryUpdate = "midpoint"
 
     def __post_init__(self):
         if self.normal not in ("hertz", "hooke"):
@@ -135,4 +144,9 @@ class ContactModel:
             raise ValueError(
                 f"ContactModel.contact_point={self.contact_point!r}: use 'midpoint' (the SI)"
                 " or 'lammps'"
+            )
+        if self.history_update not in ("midpoint", "endpoint"):
+            raise ValueError(
+                f"ContactModel.history_update={self.history_update!r}: use 'midpoint' or"
+                " 'endpoint' (LAMMPS)"
             )

@@ -1,0 +1,115 @@
+"""Neighbour lists: rebuild schedules against the all-pairs reference, overflow handling."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+
+from conftest import make_scene
+
+N = 100
+
+
+@pytest.fixture(scope="module")
+def packing():
+    return jg.random_packing(N, phi=0.84, seed=0).position
+
+
+def _trajectory(mode, packing, steps, capacity_multiplier=1.5):
+    model, pair_fns, system, state = make_scene(N, phi=0.84, mode=mode, packing=packing,
+                                                capacity_multiplier=capacity_multiplier)
+    rng = np.random.default_rng(1)
+    state = jg.State(**{**state.__dict__,
+                        "velocity": jnp.asarray(rng.normal(size=(N, 2)) * 0.5),
+                        "angular_velocity": jnp.asarray(rng.normal(size=N) * 0.5)})
+    dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.05)
+
+    @jax.jit
+    def run(s):
+        def body(s, _):
+            s, r = jg.verlet_step(model, pair_fns, system, s, dt)
+            return s, (r.num_contacts + r.num_wall_contacts, r.num_sliding, s.position,
+                       s.angular_velocity)
+        return jax.lax.scan(body, s, None, length=steps)
+
+    final, (contacts, sliding, position, omega) = run(state)
+    return final, np.asarray(contacts), np.asarray(sliding), np.asarray(position), np.asarray(omega)
+
+
+def test_rebuild_schedules_match_all_pairs_reference(packing):
+    steps = 1000
+    ref = _trajectory("all_pairs", packing, steps)
+    skin = _trajectory("skin", packing, steps)
+    always = _trajectory("always", packing, steps)
+    contacts, sliding = ref[1], ref[2]
+    assert (np.diff(contacts) != 0).sum() > 100  # many contacts open and close
+    assert (sliding > 0).sum() > 500  # and many slip
+    assert 2 <= int(skin[0].pairs.rebuilds) < steps // 10
+    assert int(always[0].pairs.rebuilds) == steps
+    for other in (skin, always):
+        assert np.max(np.abs(other[3] - ref[3])) < 1e-12
+        assert np.max(np.abs(other[4] - ref[4])) < 1e-12
+        np.testing.assert_array_equal(other[1], ref[1])
+
+
+def test_overflow_is_detected_and_redone_with_more_room(packing):
+    # Capacity exactly the initial occupancy: the first rebuild that meets a new pair
+    # overflows. simulate() must grow the list and redo the chunk, matching an ample list.
+    model, pair_fns, system, state = make_scene(N, phi=0.84, packing=packing,
+                                                capacity_multiplier=1.0)
+    walls = jg.displace_walls(system.walls, 0, 0.4)  # squeeze: new pairs come into range
+    system = jg.System(system.params, system.particles, walls)
+    state = jg.initial_state(model, system, state.position, state.pairs)
+    tight = state.pairs.capacity
+    dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.05)
+    final, _ = jg.simulate(model, pair_fns, system, state, 600, dt=dt, record_every=200,
+                           global_damping=1.0, overlap=0.05)
+    assert final.pairs.capacity > tight
+    assert not bool(final.pairs.overflow)
+    _, ample_fns, _, _ = make_scene(N, phi=0.84, packing=packing, capacity_multiplier=3.0)
+    ample = jg.State(**{**state.__dict__, "pairs": ample_fns.allocate(state.position)})
+    reference, _ = jg.simulate(model, ample_fns, system, ample, 600, dt=dt, record_every=200,
+                               global_damping=1.0, overlap=0.05)
+    np.testing.assert_array_equal(np.asarray(final.position), np.asarray(reference.position))
+    np.testing.assert_array_equal(np.asarray(final.angular_velocity),
+                                  np.asarray(reference.angular_velocity))
+
+
+def test_overflow_inside_relaxation_is_redone(packing):
+    model, pair_fns, system, state = make_scene(N, phi=0.84, packing=packing,
+                                                capacity_multiplier=1.0)
+    # squeeze the walls so the relaxation creates new pairs beyond the tight capacity
+    walls = jg.displace_walls(system.walls, 0, 0.4)
+    system = jg.System(system.params, system.particles, walls)
+    state = jg.initial_state(model, system, state.position, state.pairs)
+    bound = jg.critical_time_step(model, system.params, system.particles, 0.05)
+    config = jg.FireConfig(dt_start=0.05 * bound, dt_max=0.3 * bound)
+    tight = state.pairs.capacity
+    result = jg.relax(model, pair_fns, config, system, state, overlap=0.05, throw=True)
+    assert result.state.pairs.capacity > tight
+    assert int(result.status) == jg.status.CONVERGED
+
+
+def test_vmap_over_three_configurations_matches_python_loop():
+    scenes = [make_scene(60, phi=0.87, seed=s) for s in range(3)]
+    model, pair_fns = scenes[0][0], scenes[0][1]
+    pairs = jg.stack_pair_lists(pair_fns, [s[3].position for s in scenes],
+                                [s[3].pairs for s in scenes])
+    states = [jg.State(**{**s[3].__dict__, "pairs": jax.tree_util.tree_map(
+        lambda x, k=k: x[k], pairs)}) for k, s in enumerate(scenes)]
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
+    system = stack([s[2] for s in scenes])
+    state = stack(states)
+    bound = jg.critical_time_step(model, scenes[0][2].params, scenes[0][2].particles, 0.05)
+    config = jg.FireConfig(dt_start=0.05 * bound, dt_max=0.3 * bound)
+    batched = jg.relax(model, pair_fns, config, system, state, overlap=0.05)
+    for k in range(3):
+        single = jg.relax(model, pair_fns, config, scenes[k][2], states[k], overlap=0.05)
+        assert int(batched.status[k]) == int(single.status) == jg.status.CONVERGED
+        assert int(batched.iterations[k]) == int(single.iterations)
+        np.testing.assert_allclose(np.asarray(batched.state.position[k]),
+                                   np.asarray(single.state.position), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(batched.forces.stress[k]),
+                                   np.asarray(single.forces.stress), rtol=1e-10)
