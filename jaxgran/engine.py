@@ -33,12 +33,17 @@ def _compiled_relax(model, pair_fns, config, batched: bool):
 
 
 def check_relax_config(model, config, system: System, overlap: float) -> None:
-    """Refuse, before any work, a time step above the stability bound at ``overlap``."""
-    params = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1)[0], system.params)
-    particles = system.particles
-    if np.ndim(particles.radius) > 1:
-        particles = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1), particles)
+    """Refuse, before any work, a time step above the stability bound at ``overlap``.
+
+    For a batch the bound is taken over its stiffest parameters and extreme disks.
+    """
     dt = config.dt_max if isinstance(config, FireConfig) else config.dt
+    _check_dt(model, system, dt, overlap)
+
+
+def _check_dt(model, system: System, dt: float, overlap: float) -> None:
+    params = jax.tree_util.tree_map(lambda x: np.max(np.asarray(x)), system.params)
+    particles = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1), system.particles)
     check_time_step(dt, model, params, particles, overlap)
 
 
@@ -143,9 +148,7 @@ def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: 
       ``(final_state, snapshots)`` where snapshots is a list of states (host copies), the
       first being the input state.
     """
-    particles = jax.tree_util.tree_map(np.asarray, system.particles)
-    params = jax.tree_util.tree_map(np.asarray, system.params)
-    check_time_step(dt, model, params, particles, overlap)
+    _check_dt(model, system, dt, overlap)
     record_every = record_every or n_steps
     if n_steps % record_every:
         raise ValueError(f"n_steps={n_steps} must be a multiple of record_every={record_every}")
