@@ -73,7 +73,7 @@ def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, st
         codes = np.atleast_1d(np.asarray(result.status))
         if not np.any(codes == st.OVERFLOW):
             break
-        state = replace(state, pairs=_grow(pair_fns, state, result.state.pairs, batched))
+        state = replace(state, pairs=regrow(pair_fns, state, result.state.pairs))
     else:
         raise st.RelaxationError("neighbour list still overflows after "
                                  f"{MAX_REALLOCATIONS} reallocations")
@@ -99,9 +99,10 @@ def _raise_on_status(codes, result, config):
                                                       dt))
 
 
-def _grow(pair_fns: PairListFns, state_in: State, overflowed: PairList, batched: bool):
-    """Grow the lists of ``state_in`` (one or a batch) past the overflow in ``overflowed``."""
-    if not batched:
+def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> PairList:
+    """Lists for ``state_in`` (one configuration or a stacked batch) with room past the
+    overflow that ``overflowed`` reported; histories carried over by pair key."""
+    if state_in.position.ndim == 2:
         return pair_fns.grow(state_in.position, overflowed, previous=state_in.pairs)
     size = state_in.position.shape[0]
     members = [jax.tree_util.tree_map(lambda x, k=k: x[k], overflowed) for k in range(size)]

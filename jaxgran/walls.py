@@ -39,9 +39,9 @@ class Walls:
 
     @property
     def area(self) -> jnp.ndarray:
-        """Area between the four walls (the 2D volume V)."""
+        """Area between the four walls (the 2D volume V); batch-safe."""
         lengths = self.lengths
-        return lengths[0] * lengths[1]
+        return lengths[..., 0] * lengths[..., 1]
 
 
 def make_walls(lo, hi, dtype=None) -> Walls:
