@@ -1,9 +1,11 @@
 """Cyclic training of a small ensemble, a handful of cycles (work in progress, issue 3).
 
-Not yet the README's main job: it runs correctly but is slow (25 quasi-static steps of
-4 x 128 disks took 268 s on 2 cores), because every step relaxes until the slowest member
-converges and relaxations of loose, unjammed packings near P = 0 take many FIRE iterations.
-Adaptive strain steps and warm starts are the next work.
+Not yet the README's main job: it runs correctly but is not quick. With the batch-wide
+rebuild decision, one cycle of 4 x 128 disks at strain step 2e-4 (with affine steps) took
+303 s on 2 cores: 166 quasi-static steps, a mean of 2,500 FIRE iterations per relaxation,
+and one relaxation of a loose packing near P = 0 that hit max_steps. Each step waits for
+the slowest member. Adaptive strain steps in the loose regime and cheaper relaxations near
+P = 0 are the next work.
 
 Each member is a random bidisperse packing (diameters 1 and 1.4, equal numbers, unit mass)
 in the seed's 57:102 box. The x walls compress it in quasi-static steps, each relaxed with

@@ -25,3 +25,14 @@ def static_field(**kwargs):
 def replace(obj, **changes):
     """``dataclasses.replace`` re-exported so callers need one import."""
     return dataclasses.replace(obj, **changes)
+
+
+def select(mask, new, old):
+    """Per-member choice between two stacked pytrees: ``new`` where ``mask`` (shape (B,))."""
+    import jax.numpy as jnp
+
+    def pick(a, b):
+        m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - mask.ndim))
+        return jnp.where(m, a, b)
+
+    return jax.tree_util.tree_map(pick, new, old)

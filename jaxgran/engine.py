@@ -19,6 +19,7 @@ from jaxgran.contact import ContactModel
 from jaxgran.integrate import check_time_step, verlet_step
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, damped_relax, fire_relax
+from jaxgran.relax import fire_relax_batch
 from jaxgran.state import State, System
 from jaxgran import status as st
 
@@ -27,8 +28,11 @@ MAX_REALLOCATIONS = 8
 
 @functools.lru_cache(maxsize=None)
 def _compiled_relax(model, pair_fns, config, batched: bool):
-    method = fire_relax if isinstance(config, FireConfig) else damped_relax
-    fn = functools.partial(method, model, pair_fns, config)
+    if isinstance(config, FireConfig):
+        method = fire_relax_batch if batched else fire_relax
+        return jax.jit(functools.partial(method, model, pair_fns, config))
+    # Damped MD under vmap still takes its rebuild decision per member (a select).
+    fn = functools.partial(damped_relax, model, pair_fns, config)
     return jax.jit(jax.vmap(fn) if batched else fn)
 
 

@@ -229,6 +229,19 @@ class PairListFns:
                         overflow=pairs.overflow | (nbrs.did_buffer_overflow != 0),
                         rebuilds=pairs.rebuilds + 1, neighbors=nbrs)
 
+    def update_batch(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
+        """:meth:`update` for a stacked batch, with one rebuild decision for all members.
+
+        Under plain ``vmap`` the rebuild ``lax.cond`` becomes a select that rebuilds every
+        member at every call; here the cond stays a branch: the whole batch rebuilds when
+        any member needs it, and otherwise nothing is rebuilt.
+        """
+        if self.mode == "all_pairs":
+            return pairs
+        needs = jnp.any(jax.vmap(self.needs_rebuild)(position, pairs))
+        rebuild = jax.vmap(lambda x, p: self.rebuild(x, p, friction=friction))
+        return jax.lax.cond(needs, lambda p: rebuild(position, p), lambda p: p, pairs)
+
     def update(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
         """Rebuild if needed (``lax.cond``), else return ``pairs`` unchanged."""
         if self.mode == "all_pairs":

@@ -2,7 +2,13 @@
 
 from jaxgran.protocol.cycle import COMPRESS, DECOMPRESS, LoadingProtocol, run_cycles
 from jaxgran.protocol.observables import cycle_table, loop_area, network_change
-from jaxgran.protocol.step import move_walls, quasi_static_step
+from jaxgran.protocol.step import (
+    move_walls,
+    prepare_step,
+    quasi_static_step,
+    quasi_static_step_batch,
+)
 
 __all__ = ["COMPRESS", "DECOMPRESS", "LoadingProtocol", "cycle_table", "loop_area",
-           "move_walls", "network_change", "quasi_static_step", "run_cycles"]
+           "move_walls", "network_change", "prepare_step", "quasi_static_step",
+           "quasi_static_step_batch", "run_cycles"]

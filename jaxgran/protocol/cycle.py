@@ -1,7 +1,7 @@
 """Cyclic uniaxial training of an ensemble: compression legs to P_max, decompression to ~0.
 
 The host drives; every quasi-static step is one compiled call of
-:func:`~jaxgran.protocol.step.quasi_static_step` ``vmap``-ped over the ensemble. Each member
+:func:`~jaxgran.protocol.step.quasi_static_step_batch` over the whole ensemble. Each member
 has its own leg and cycle: a member that reached its turning point turns at once, and one
 that finished all its cycles idles (displacement 0, which relaxes in place in zero
 iterations). No member is dragged past its own turning point.
@@ -24,7 +24,8 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran.engine import MAX_REALLOCATIONS, check_relax_config, regrow
-from jaxgran.protocol.step import quasi_static_step
+from jaxgran._dataclass import select as _select
+from jaxgran.protocol.step import quasi_static_step_batch
 from jaxgran.stress import pressure
 
 COMPRESS, DECOMPRESS = 0, 1
@@ -75,18 +76,8 @@ class LoadingProtocol:
 
 @functools.lru_cache(maxsize=None)
 def _compiled_step(model, pair_fns, config, axis, affine):
-    def step(system, state, displacement):
-        return quasi_static_step(model, pair_fns, config, system, state, displacement,
-                                 axis=axis, affine=affine)
-    return jax.jit(jax.vmap(step))
-
-
-def _select(mask, new, old):
-    """Per-member choice between two stacked pytrees."""
-    def pick(a, b):
-        m = jnp.reshape(mask, mask.shape + (1,) * (a.ndim - 1))
-        return jnp.where(m, a, b)
-    return jax.tree_util.tree_map(pick, new, old)
+    return jax.jit(functools.partial(quasi_static_step_batch, model, pair_fns, config,
+                                     axis=axis, affine=affine))
 
 
 def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state, *,

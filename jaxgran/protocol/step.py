@@ -7,11 +7,13 @@ Move the two walls normal to the compression axis symmetrically (inward for a po
 
 from __future__ import annotations
 
+import jax
+
 from jaxgran._dataclass import replace
 from jaxgran.contact import ContactModel
 from jaxgran.integrate import initial_state
 from jaxgran.neighbors import PairListFns
-from jaxgran.relax import FireConfig, damped_relax, fire_relax
+from jaxgran.relax import FireConfig, damped_relax, fire_relax, fire_relax_batch
 from jaxgran.state import State, System
 from jaxgran.walls import displace_walls
 
@@ -36,10 +38,28 @@ def move_walls(system: System, state: State, displacement, *, axis: int = 0,
     return replace(system, walls=walls), position
 
 
+def prepare_step(model: ContactModel, pair_fns: PairListFns, system: System, state: State,
+                 displacement, *, axis: int = 0, affine: bool = False):
+    """Move the walls (and optionally the disks) and re-evaluate the forces.
+
+    Velocities, contact histories and the dissipation tally are carried over.
+
+    Returns:
+      ``(system, state)`` ready to be relaxed.
+    """
+    system, position = move_walls(system, state, displacement, axis=axis, affine=affine)
+    # An affine move can carry disks past half the skin: check the list before evaluating.
+    pairs = pair_fns.update(position, state.pairs, friction=model.friction)
+    moved = initial_state(model, system, position, pairs, velocity=state.velocity,
+                          angular_velocity=state.angular_velocity,
+                          wall_history=state.wall_history)
+    return system, replace(moved, dissipation=state.dissipation)
+
+
 def quasi_static_step(model: ContactModel, pair_fns: PairListFns, config,
                       system: System, state: State, displacement, *, axis: int = 0,
                       affine: bool = False):
-    """Move the walls, then relax. Pure and jit-able; ``vmap`` it over an ensemble.
+    """Move the walls, then relax. Pure and jit-able, for one configuration.
 
     Args:
       model, pair_fns: static description of the contact law and the pair list.
@@ -53,12 +73,24 @@ def quasi_static_step(model: ContactModel, pair_fns: PairListFns, config,
     Returns:
       ``(system, result)``: the moved walls and the :class:`~jaxgran.relax.RelaxResult`.
     """
-    system, position = move_walls(system, state, displacement, axis=axis, affine=affine)
-    # An affine move can carry disks past half the skin: check the list before evaluating.
-    pairs = pair_fns.update(position, state.pairs, friction=model.friction)
-    moved = initial_state(model, system, position, pairs, velocity=state.velocity,
-                          angular_velocity=state.angular_velocity,
-                          wall_history=state.wall_history)
-    moved = replace(moved, dissipation=state.dissipation)
+    system, moved = prepare_step(model, pair_fns, system, state, displacement, axis=axis,
+                                 affine=affine)
     relax = fire_relax if isinstance(config, FireConfig) else damped_relax
     return system, relax(model, pair_fns, config, system, moved)
+
+
+def quasi_static_step_batch(model: ContactModel, pair_fns: PairListFns, config,
+                            system: System, state: State, displacement, *, axis: int = 0,
+                            affine: bool = False):
+    """:func:`quasi_static_step` over a stacked ensemble (``displacement`` has shape (B,)).
+
+    FIRE runs as :func:`~jaxgran.relax.fire_relax_batch` (one batch-wide rebuild decision
+    per iteration), damped MD as a plain ``vmap``. Same numbers per member as solo steps.
+    """
+    prepare = jax.vmap(lambda sy, s, d: prepare_step(model, pair_fns, sy, s, d, axis=axis,
+                                                     affine=affine))
+    system, moved = prepare(system, state, displacement)
+    if isinstance(config, FireConfig):
+        return system, fire_relax_batch(model, pair_fns, config, system, moved)
+    return system, jax.vmap(lambda sy, s: damped_relax(model, pair_fns, config, sy, s))(
+        system, moved)

@@ -21,7 +21,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran._dataclass import pytree_dataclass, replace, select
 from jaxgran.contact import ContactModel
 from jaxgran.forces import ForceResult
 from jaxgran.integrate import evaluate
@@ -111,9 +111,104 @@ def _status(state, forces, pairs_overflow, res, tolerance, iteration, give_up):
     return jnp.where(finite, code, st.NON_FINITE)
 
 
+@pytree_dataclass
+class _FireMove:
+    """The move of one FIRE iteration, before the pair list is updated."""
+
+    loop: _FireLoop
+    position: jnp.ndarray
+    velocity: jnp.ndarray
+    angular_velocity: jnp.ndarray
+    move_velocity: jnp.ndarray
+    move_angular_velocity: jnp.ndarray
+
+
+def _power(model, s):
+    p = jnp.sum(s.force * s.velocity)
+    return p + jnp.sum(s.torque * s.angular_velocity) if model.friction else p
+
+
+def _fire_start(model, config, system, state) -> _FireLoop:
+    first = evaluate(model, system, state, state.pairs, 0.0)
+    res0 = residual(first, state, system.particles, config.tolerance)
+    code0 = _status(state, first, state.pairs.overflow, res0, config.tolerance,
+                    jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    dtype = state.position.dtype
+    return _FireLoop(state=state, forces=first, dt=jnp.asarray(config.dt_start, dtype),
+                     alpha=jnp.asarray(config.alpha_start, dtype),
+                     n_positive=jnp.zeros((), jnp.int32), n_negative=jnp.zeros((), jnp.int32),
+                     iteration=jnp.zeros((), jnp.int32), status=code0)
+
+
+def _fire_move(model, config, system, loop: _FireLoop) -> _FireMove:
+    """Step-size control, velocity mixing and the new positions (no list update yet)."""
+    particles = system.particles
+    mass = particles.mass[:, None]
+    inertia = particles.inertia
+    sqrt_m, sqrt_i = jnp.sqrt(mass), jnp.sqrt(inertia)
+    s = loop.state
+    positive = _power(model, s) > 0
+    n_positive = jnp.where(positive, loop.n_positive + 1, 0)
+    n_negative = jnp.where(positive, 0, loop.n_negative + 1)
+    grow = positive & (n_positive > config.n_delay)
+    dt = jnp.where(grow, jnp.minimum(loop.dt * config.f_inc, config.dt_max), loop.dt)
+    alpha = jnp.where(grow, loop.alpha * config.f_alpha, loop.alpha)
+    # FIRE 2.0: no shrinking during the initial delay.
+    shrink = (~positive) & (loop.iteration >= config.n_delay)
+    dt = jnp.where(shrink, jnp.maximum(dt * config.f_dec, config.dt_min), dt)
+    alpha = jnp.where(positive, alpha, config.alpha_start)
+    # On negative power: half step back, then restart from rest.
+    back = jnp.where(positive, 0.0, -0.5)
+    velocity = jnp.where(positive, s.velocity, 0.0)
+    omega = jnp.where(positive, s.angular_velocity, 0.0)
+    velocity = velocity + dt * s.force / mass
+    if model.friction:
+        omega = omega + dt * s.torque / inertia
+    u_norm = jnp.sqrt(jnp.sum((sqrt_m * velocity) ** 2) + jnp.sum((sqrt_i * omega) ** 2))
+    f_norm = jnp.sqrt(jnp.sum((s.force / sqrt_m) ** 2) + jnp.sum((s.torque / sqrt_i) ** 2))
+    scale = jnp.where(f_norm > 0, u_norm / jnp.where(f_norm > 0, f_norm, 1.0), 0.0)
+    velocity = (1 - alpha) * velocity + alpha * scale * s.force / mass
+    if model.friction:
+        omega = (1 - alpha) * omega + alpha * scale * s.torque / inertia
+    # The move of this iteration, as one velocity over dt: the history and the dashpots
+    # see the displacement that actually happens, including the half step back.
+    move_v = velocity + back * s.velocity
+    move_w = omega + back * s.angular_velocity if model.friction else omega
+    counters = replace(loop, dt=dt, alpha=alpha, n_positive=n_positive, n_negative=n_negative)
+    return _FireMove(loop=counters, position=s.position + dt * move_v, velocity=velocity,
+                     angular_velocity=omega, move_velocity=move_v, move_angular_velocity=move_w)
+
+
+def _fire_land(model, config, system, move: _FireMove, pairs) -> _FireLoop:
+    """Forces at the new positions with the updated list; convergence and status."""
+    loop, s, dt = move.loop, move.loop.state, move.loop.dt
+    moving = replace(s, position=move.position, velocity=move.move_velocity,
+                     angular_velocity=move.move_angular_velocity)
+    forces = evaluate(model, system, moving, pairs, dt)
+    new = State(
+        position=move.position,
+        velocity=move.velocity,
+        angular_velocity=move.angular_velocity,
+        force=forces.force,
+        torque=forces.torque,
+        pairs=replace(pairs, history=forces.pair_history),
+        wall_history=forces.wall_history,
+        dissipation=s.dissipation.add(forces.slip_energy, dt * forces.damping_power, 0.0),
+    )
+    iteration = loop.iteration + 1
+    res = residual(forces, new, system.particles, config.tolerance)
+    code = _status(new, forces, pairs.overflow, res, config.tolerance, iteration,
+                   loop.n_negative > config.n_negative_max)
+    return replace(loop, state=new, forces=forces, iteration=iteration, status=code)
+
+
 def fire_relax(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
                system: System, state: State) -> RelaxResult:
-    """Relax ``state`` to mechanical equilibrium with FIRE (jit-able, vmap-able).
+    """Relax ``state`` to mechanical equilibrium with FIRE (jit-able).
+
+    For an ensemble use :func:`fire_relax_batch`, which gives the same numbers per member:
+    plain ``vmap`` of this function turns the rebuild ``lax.cond`` into a select that
+    rebuilds every member's list at every iteration.
 
     Args:
       model: static contact switches.
@@ -125,77 +220,40 @@ def fire_relax(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
     Returns:
       A :class:`RelaxResult`; check ``status`` (the host driver does).
     """
-    particles = system.particles
-    mass = particles.mass[:, None]
-    inertia = particles.inertia
-    sqrt_m, sqrt_i = jnp.sqrt(mass), jnp.sqrt(inertia)
-    dtype = state.position.dtype
-    friction = model.friction
+    def body(loop):
+        move = _fire_move(model, config, system, loop)
+        pairs = pair_fns.update(move.position, loop.state.pairs, friction=model.friction)
+        return _fire_land(model, config, system, move, pairs)
 
-    def power(s):
-        p = jnp.sum(s.force * s.velocity)
-        return p + jnp.sum(s.torque * s.angular_velocity) if friction else p
-
-    def body(loop: _FireLoop) -> _FireLoop:
-        s = loop.state
-        positive = power(s) > 0
-        n_positive = jnp.where(positive, loop.n_positive + 1, 0)
-        n_negative = jnp.where(positive, 0, loop.n_negative + 1)
-        grow = positive & (n_positive > config.n_delay)
-        dt = jnp.where(grow, jnp.minimum(loop.dt * config.f_inc, config.dt_max), loop.dt)
-        alpha = jnp.where(grow, loop.alpha * config.f_alpha, loop.alpha)
-        # FIRE 2.0: no shrinking during the initial delay.
-        shrink = (~positive) & (loop.iteration >= config.n_delay)
-        dt = jnp.where(shrink, jnp.maximum(dt * config.f_dec, config.dt_min), dt)
-        alpha = jnp.where(positive, alpha, config.alpha_start)
-        # On negative power: half step back, then restart from rest.
-        back = jnp.where(positive, 0.0, -0.5)
-        velocity = jnp.where(positive, s.velocity, 0.0)
-        omega = jnp.where(positive, s.angular_velocity, 0.0)
-        velocity = velocity + dt * s.force / mass
-        if friction:
-            omega = omega + dt * s.torque / inertia
-        u_norm = jnp.sqrt(jnp.sum((sqrt_m * velocity) ** 2) + jnp.sum((sqrt_i * omega) ** 2))
-        f_norm = jnp.sqrt(jnp.sum((s.force / sqrt_m) ** 2) + jnp.sum((s.torque / sqrt_i) ** 2))
-        scale = jnp.where(f_norm > 0, u_norm / jnp.where(f_norm > 0, f_norm, 1.0), 0.0)
-        velocity = (1 - alpha) * velocity + alpha * scale * s.force / mass
-        if friction:
-            omega = (1 - alpha) * omega + alpha * scale * s.torque / inertia
-        # The move of this iteration, as one velocity over dt: the history and the dashpots
-        # see the displacement that actually happens, including the half step back.
-        move_v = velocity + back * s.velocity
-        move_w = omega + back * s.angular_velocity if friction else omega
-        position = s.position + dt * move_v
-        pairs = pair_fns.update(position, s.pairs, friction=friction)
-        moving = replace(s, position=position, velocity=move_v, angular_velocity=move_w)
-        forces = evaluate(model, system, moving, pairs, dt)
-        new = State(
-            position=position,
-            velocity=velocity,
-            angular_velocity=omega,
-            force=forces.force,
-            torque=forces.torque,
-            pairs=replace(pairs, history=forces.pair_history),
-            wall_history=forces.wall_history,
-            dissipation=s.dissipation.add(forces.slip_energy, dt * forces.damping_power, 0.0),
-        )
-        iteration = loop.iteration + 1
-        res = residual(forces, new, particles, config.tolerance)
-        code = _status(new, forces, pairs.overflow, res, config.tolerance, iteration,
-                       n_negative > config.n_negative_max)
-        return _FireLoop(state=new, forces=forces, dt=dt, alpha=alpha, n_positive=n_positive,
-                         n_negative=n_negative, iteration=iteration, status=code)
-
-    first = evaluate(model, system, state, state.pairs, 0.0)
-    res0 = residual(first, state, particles, config.tolerance)
-    code0 = _status(state, first, state.pairs.overflow, res0, config.tolerance,
-                    jnp.zeros((), jnp.int32), jnp.zeros((), bool))
-    loop = _FireLoop(state=state, forces=first, dt=jnp.asarray(config.dt_start, dtype),
-                     alpha=jnp.asarray(config.alpha_start, dtype),
-                     n_positive=jnp.zeros((), jnp.int32), n_negative=jnp.zeros((), jnp.int32),
-                     iteration=jnp.zeros((), jnp.int32), status=code0)
+    loop = _fire_start(model, config, system, state)
     loop = jax.lax.while_loop(lambda l: l.status == st.RUNNING, body, loop)
     return finish(model, system, loop.state, loop.status, loop.iteration, config.tolerance)
+
+
+def fire_relax_batch(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
+                     system: System, state: State) -> RelaxResult:
+    """FIRE over a stacked ensemble with one batch-wide rebuild decision per iteration.
+
+    Each iteration moves every running member (vmapped), rebuilds the lists of the whole
+    batch only if some member needs it (a real ``lax.cond``, outside ``vmap``), then
+    evaluates forces (vmapped). Members that have stopped keep their state. A rebuild a
+    member did not need changes nothing it computes (lists are sorted by pair key), so
+    every member's result equals its solo :func:`fire_relax` run.
+    """
+    running = lambda l: l.status == st.RUNNING  # noqa: E731
+
+    def body(loop):
+        move = jax.vmap(lambda sy, l: _fire_move(model, config, sy, l))(system, loop)
+        pairs = pair_fns.update_batch(move.position, loop.state.pairs,
+                                      friction=model.friction)
+        new = jax.vmap(lambda sy, m, p: _fire_land(model, config, sy, m, p))(
+            system, move, pairs)
+        return select(running(loop), new, loop)
+
+    loop = jax.vmap(lambda sy, s: _fire_start(model, config, sy, s))(system, state)
+    loop = jax.lax.while_loop(lambda l: jnp.any(running(l)), body, loop)
+    return jax.vmap(lambda sy, s, c, i: finish(model, sy, s, c, i, config.tolerance))(
+        system, loop.state, loop.status, loop.iteration)
 
 
 def finish(model, system, state, code, iterations, tolerance) -> RelaxResult:
