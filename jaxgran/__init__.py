@@ -29,7 +29,13 @@ from jaxgran.integrate import (
     verlet_step,
 )
 from jaxgran.neighbors import PairList, PairListFns
-from jaxgran.packing import Packing, bidisperse_radii, pair_list_fns, random_packing
+from jaxgran.packing import (
+    Packing,
+    bidisperse_radii,
+    pair_list_fns,
+    polydisperse_radii,
+    random_packing,
+)
 from jaxgran.particles import Particles, make_particles
 from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, Tolerance, damped_relax
 from jaxgran.relax import fire_relax
@@ -51,6 +57,6 @@ __all__ = [
     "System", "Tolerance", "Walls", "bidisperse_radii", "check_time_step", "compute_forces",
     "contact_params", "critical_time_step", "damped_relax", "displace_walls", "fire_relax",
     "initial_state", "love_weber_stress", "make_particles", "make_walls", "packing_fraction",
-    "pair_list_fns", "pressure", "random_packing", "relax", "simulate", "stack_pair_lists",
-    "status", "stress_trace", "velocity_verlet", "verlet_step", "wall_pressure",
+    "pair_list_fns", "polydisperse_radii", "pressure", "random_packing", "relax", "simulate",
+    "stack_pair_lists", "status", "stress_trace", "velocity_verlet", "verlet_step", "wall_pressure",
 ]

@@ -59,6 +59,36 @@ def bidisperse_radii(n: int, size_ratio: float = 1.4) -> np.ndarray:
     return np.where(np.arange(n) % 2 == 0, 0.5, 0.5 * size_ratio)
 
 
+def polydisperse_radii(n: int, diameters=(1.0, 1.1, 1.2, 1.4)) -> np.ndarray:
+    """Radii of n disks with equal numbers of each of ``diameters`` (reduced units: the
+    smallest should be 1, the small-disk diameter).
+
+    Diameters are assigned cyclically (disk i gets ``diameters[i % k]``), so every prefix
+    is balanced: the counts differ by at most one, and are equal when k divides n.
+
+    Args:
+      n: number of disks, at least ``k = len(diameters)``.
+      diameters: the k > 0 diameters.
+
+    Returns:
+      (n,) radii ``diameters[i % k] / 2``.
+
+    Example:
+      >>> polydisperse_radii(6, (1.0, 1.4))
+      array([0.5, 0.7, 0.5, 0.7, 0.5, 0.7])
+    """
+    diameters = np.asarray(diameters, dtype=np.float64)
+    if diameters.ndim != 1 or diameters.size == 0:
+        raise ValueError(f"diameters must be a non-empty 1-D sequence, got shape "
+                         f"{diameters.shape}")
+    if not np.all(np.isfinite(diameters) & (diameters > 0)):
+        raise ValueError(f"diameters must be finite and > 0, got {diameters.tolist()}")
+    if int(n) != n or n < diameters.size:
+        raise ValueError(f"n={n!r} must be an integer >= len(diameters) = {diameters.size} "
+                         "so that every diameter is present")
+    return 0.5 * diameters[np.arange(int(n)) % diameters.size]
+
+
 def random_packing(n: int, *, phi: float = 0.78, aspect: float = SEED_ASPECT,
                    seed: int = 0, size_ratio: float = 1.4, radius=None,
                    max_steps: int = 100_000) -> Packing:

@@ -5,7 +5,10 @@ For each member and cycle n (numbered from 1):
 * ``area`` A_n = ∮ P dΦ: the area of the polygon of the cycle's rows in the (Φ, P) plane,
   starting from the state the cycle starts in (the previous decompression's last row; for
   n = 1 the relaxed starting packing, step 0) and closed along P = 0.
-* ``phi_max`` Φ_n(P_max): Φ on the row that landed on P_max; ``p_landed`` its pressure.
+* ``phi_max`` Φ_n(P_max): Φ at P = P_max exactly, interpolated linearly between the row
+  that landed in ``[P_max, P_max (1 + p_tolerance)]`` and the accepted row before it (the
+  landing window alone would leave an error of order dΦ/dP · p_tolerance · P_max, which is
+  not small against late X_n); ``phi_landed`` and ``p_landed``: Φ and P on the landed row.
 * ``compaction`` X_n = Φ_{n+1}(P_max) − Φ_n(P_max) (NaN for the last cycle).
 * ``phi_start``, ``phi_end``: Φ where the loop starts and ends (loop closure: late loops
   should start and end at the same Φ).
@@ -30,6 +33,13 @@ def loop_area(phi: np.ndarray, p: np.ndarray) -> float:
     return 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
 
 
+def _phi_at(phi, p, p_max):
+    """Φ at P = p_max on the segment between the row before landing and the landed row."""
+    if p_max is None or phi.size < 2 or not p[0] < p_max <= p[1]:
+        return phi[-1]
+    return phi[0] + (phi[1] - phi[0]) * (p_max - p[0]) / (p[1] - p[0])
+
+
 def network_change(a: np.ndarray, b: np.ndarray) -> float:
     """|A △ B| / |A ∪ B| for two sorted key arrays (0 if both are empty)."""
     union = np.union1d(a, b).size
@@ -38,18 +48,23 @@ def network_change(a: np.ndarray, b: np.ndarray) -> float:
     return np.setxor1d(a, b, assume_unique=True).size / union
 
 
-def cycle_table(rows: dict) -> dict:
+def cycle_table(rows: dict, contact_keys=None, p_max: float | None = None) -> dict:
     """Per-member, per-cycle observables as arrays of shape (members, cycles).
 
     Args:
       rows: the rows returned by :func:`~jaxgran.protocol.cycle.run_cycles` (or read back
         from a results file); each member's first row is its starting state.
+      contact_keys: the turning-point contacts (default: ``rows["contact_keys"]``).
+      p_max: the turning pressure, to interpolate Φ_n(P_max) at it (None: Φ on the landed
+        row).
     """
+    if contact_keys is None:
+        contact_keys = rows["contact_keys"]
     members = np.unique(rows["member"])
     n_cycles = int(rows["cycle"].max()) + 1
     shape = (members.size, n_cycles)
     out = {k: np.full(shape, np.nan) for k in (
-        "area", "phi_max", "p_landed", "phi_start", "phi_end", "slip", "compaction",
+        "area", "phi_max", "phi_landed", "p_landed", "phi_start", "phi_end", "slip", "compaction",
         "slip_normalised", "network_change_pmax", "network_change_end")}
     for m_index, m in enumerate(members):
         sel = rows["member"] == m
@@ -67,15 +82,17 @@ def cycle_table(rows: dict) -> dict:
             loop_phi = np.concatenate([[start_phi], phi[c]])
             loop_p = np.concatenate([[start_p], p[c]])
             out["area"][m_index, n] = loop_area(loop_phi, loop_p)
-            hit = c & landed
-            if hit.any():
-                out["phi_max"][m_index, n] = phi[hit][0]
-                out["p_landed"][m_index, n] = p[hit][0]
+            hit = np.flatnonzero(c & landed)
+            if hit.size:
+                k = hit[0]
+                out["phi_landed"][m_index, n] = phi[k]
+                out["p_landed"][m_index, n] = p[k]
+                out["phi_max"][m_index, n] = _phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)
             out["phi_start"][m_index, n] = loop_phi[0]
             out["phi_end"][m_index, n] = phi[c][-1]
             out["slip"][m_index, n] = slip[c][-1] - start_slip
             start_phi, start_p, start_slip = phi[c][-1], p[c][-1], slip[c][-1]
-        turning = rows["contact_keys"][int(m)]
+        turning = contact_keys[int(m)]
         for point, name in ((COMPRESS, "network_change_pmax"), (DECOMPRESS, "network_change_end")):
             keys = {c: k for c, l, k in turning if l == point}
             for n in range(1, n_cycles):

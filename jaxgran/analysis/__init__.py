@@ -1,0 +1,13 @@
+"""Analysis of finished runs: power-law fits of per-cycle observables, with a bootstrap."""
+
+from jaxgran.analysis.fit import (
+    BootstrapFit,
+    PowerLawFit,
+    bootstrap_power_law,
+    fit_compaction,
+    fit_loop_areas,
+    fit_power_law,
+)
+
+__all__ = ["BootstrapFit", "PowerLawFit", "bootstrap_power_law", "fit_compaction",
+           "fit_loop_areas", "fit_power_law"]

@@ -1,0 +1,150 @@
+"""The ``jaxgran`` command line: run, analyze and plot cyclic training of frictional disks.
+
+    jaxgran run CONFIG.toml --out DIR     train an ensemble (progress, checkpoint per cycle)
+    jaxgran analyze DIR [--json]          per-cycle table and power-law fits
+    jaxgran plot DIR                      the seed's figures into DIR/figures
+    jaxgran config                        print every configuration key with its default
+
+Reduced units throughout: length = small-disk diameter, mass = disk mass; P is the 2D mean
+normal stress (sigma_xx + sigma_yy) / 2, a force per length. The CLI runs in float64
+unless the configuration says ``[run].precision = "float32"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+EPILOG = """\
+examples:
+  jaxgran run experiments/quick.toml --out out/quick
+  jaxgran analyze out/quick
+  jaxgran analyze out/quick --json > fits.json
+  jaxgran plot out/quick
+
+An interrupted `jaxgran run` resumes from its last finished cycle when run again with the
+same configuration and --out folder. Every configuration key is documented in
+docs/config.md (and by `jaxgran config`).
+"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="jaxgran", description="Cyclic uniaxial training of frictional granular disks "
+        "(Hertz-Mindlin with tangential history, FIRE relaxation, vmapped ensembles).",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    run = sub.add_parser("run", help="train an ensemble described by a TOML file",
+                         description="Train the ensemble of CONFIG; write DIR/results.npz "
+                         "after every cycle (a checkpoint: rerun to resume), snapshots in "
+                         "DIR/snapshots and the figures in DIR/figures.")
+    run.add_argument("config", type=pathlib.Path, help="the TOML configuration")
+    run.add_argument("--out", type=pathlib.Path, required=True, help="output folder")
+    run.add_argument("--cycles", type=int, help="override [protocol].n_cycles")
+    run.add_argument("--quiet", action="store_true", help="no progress line")
+    run.add_argument("--no-resume", action="store_true",
+                     help="refuse to continue an unfinished run in --out")
+    analyze = sub.add_parser("analyze", help="per-cycle table and fits of a finished run",
+                             description="Print the per-cycle observables (ensemble means) "
+                             "and the fits A_n = A_inf + B n^-theta and X_n = a n^-b with "
+                             "bootstrap errors over members, from DIR/results.npz.")
+    analyze.add_argument("folder", type=pathlib.Path, help="a run's output folder")
+    analyze.add_argument("--json", action="store_true", help="machine-readable output")
+    analyze.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
+    analyze.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples")
+    plot = sub.add_parser("plot", help="write the seed's figures for a run",
+                          description="Write Fig. 3, 4, 5, 6, 8 analogues and the network "
+                          "change into DIR/figures (or --to).")
+    plot.add_argument("folder", type=pathlib.Path, help="a run's output folder")
+    plot.add_argument("--to", type=pathlib.Path, help="figure folder (default DIR/figures)")
+    plot.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
+    sub.add_parser("config", help="print every configuration key with its default")
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxgran.config import ConfigError
+
+    try:
+        return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config}[
+            args.command](args)
+    except (ConfigError, FileNotFoundError) as err:
+        print(f"jaxgran {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args) -> int:
+    from jaxgran.config import Config
+    from jaxgran.runner import run
+
+    config = Config.from_toml(args.config)
+    if args.cycles is not None:
+        config = config.replace(protocol={"n_cycles": args.cycles})
+    print(f"jaxgran run {args.config} -> {args.out}: {config.members} x {config.packing.n} "
+          f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
+          f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)
+    results = run(config, args.out, progress=not args.quiet, resume=not args.no_resume)
+    h = results.header
+    print(f"done: {h['cycles_done']} cycles, {h['relaxations']} relaxations "
+          f"({h['not_converged']} not converged), {h['force_evaluations']} force evaluations "
+          f"per member summed, {h['wall_time_s']:.0f} s; wrote {args.out / 'results.npz'}",
+          file=sys.stderr)
+    from jaxgran.analysis.report import analyze, format_report
+
+    analysis = analyze(results)
+    print(format_report(analysis))
+    if config.output.figures:
+        from jaxgran.plots import plot
+
+        for path in plot(results, args.out / "figures", analysis):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def _analyze(args) -> int:
+    from jaxgran.analysis.report import analyze, format_report
+    from jaxgran.results import Results
+
+    analysis = analyze(Results.load(args.folder), n_min=args.n_min, n_boot=args.bootstrap)
+    if args.json:
+        print(json.dumps(analysis, indent=1, allow_nan=True))
+    else:
+        print(format_report(analysis))
+    return 0
+
+
+def _plot(args) -> int:
+    from jaxgran.analysis.report import analyze
+    from jaxgran.plots import plot
+    from jaxgran.results import Results
+
+    results = Results.load(args.folder)
+    for path in plot(results, args.to or args.folder / "figures",
+                     analyze(results, n_min=args.n_min)):
+        print(f"wrote {path}")
+    return 0
+
+
+def _config(args) -> int:
+    from jaxgran.config import Config
+
+    for section, values in Config().to_dict().items():
+        print(f"[{section}]")
+        for key, value in values.items():
+            print(f"{key} = {json.dumps(value)}")
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

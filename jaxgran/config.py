@@ -1,0 +1,379 @@
+"""Run configuration: one frozen dataclass per TOML section, validated before any work.
+
+A run is described by a TOML file with the sections ``[run]``, ``[packing]``, ``[contact]``,
+``[protocol]``, ``[relax]`` and ``[output]``; every key is optional and documented in
+``docs/config.md`` (and in the attribute lists below). An unknown section or key, or an
+invalid value, raises :class:`ConfigError` naming it, before anything is computed.
+
+Reduced units throughout: length = small-disk diameter, mass = disk mass, time =
+sqrt(mass / k_n') for the Hooke law. Pressures are the 2D mean normal stress
+(sigma_xx + sigma_yy) / 2, a force per length.
+
+Example::
+
+    cfg = Config.from_toml("experiments/quick.toml")
+    cfg = cfg.replace(protocol={"n_cycles": 3})
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import pathlib
+import tomllib
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be run; the message names the key and what to change."""
+
+
+def _check(ok: bool, key: str, value, requirement: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key} = {value!r}: {requirement}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSection:
+    """``[run]``: the ensemble as a whole.
+
+    Attributes:
+      name: a label written into the results file and the figures.
+      members: number of configurations trained together (``vmap``ped).
+      seed: random seed of member 0; member k uses ``seed + k``.
+      precision: ``"float64"`` (default) or ``"float32"``.
+    """
+
+    name: str = "jaxgran"
+    members: int = 4
+    seed: int = 0
+    precision: str = "float64"
+
+    def validate(self):
+        _check(isinstance(self.name, str), "[run].name", self.name, "must be a string")
+        _check(_is_int(self.members) and self.members >= 1, "[run].members", self.members,
+               "must be an integer >= 1")
+        _check(_is_int(self.seed) and self.seed >= 0, "[run].seed", self.seed,
+               "must be an integer >= 0")
+        _check(self.precision in ("float64", "float32"), "[run].precision", self.precision,
+               'must be "float64" or "float32"')
+
+
+@dataclasses.dataclass(frozen=True)
+class PackingSection:
+    """``[packing]``: the starting configurations.
+
+    Attributes:
+      n: disks per configuration (ignored when ``files`` is given).
+      phi: packing fraction of the loose random start (overlaps are removed first).
+      aspect: box aspect L_x / L_y (the seed's 57 / 102); compression is along x.
+      dispersity: ``"bidisperse"`` (equal numbers of diameters 1 and ``size_ratio``) or
+        ``"polydisperse"`` (equal numbers of each of ``diameters``).
+      size_ratio: large / small diameter of the bidisperse mixture.
+      diameters: the polydisperse diameters (the seed's universality check: 1, 1.1, 1.2, 1.4).
+      files: start from these configurations instead (one per member, ``.npz`` with
+        ``position, radius, lo, hi`` (``mass`` optional) or LAMMPS data files); relative
+        paths are taken from the TOML file's folder.
+    """
+
+    n: int = 256
+    phi: float = 0.78
+    aspect: float = 57.0 / 102.0
+    dispersity: str = "bidisperse"
+    size_ratio: float = 1.4
+    diameters: tuple = (1.0, 1.1, 1.2, 1.4)
+    files: tuple = ()
+
+    def validate(self):
+        _check(_is_int(self.n) and self.n >= 4, "[packing].n", self.n,
+               "must be an integer >= 4")
+        _check(_is_real(self.phi) and 0.3 <= self.phi <= 0.82, "[packing].phi", self.phi,
+               "must lie in [0.3, 0.82]: the start must be loose (below jamming, ~0.84)")
+        _check(_is_real(self.aspect) and self.aspect > 0, "[packing].aspect", self.aspect,
+               "must be > 0")
+        _check(self.dispersity in ("bidisperse", "polydisperse"), "[packing].dispersity",
+               self.dispersity, 'must be "bidisperse" or "polydisperse"')
+        _check(_is_real(self.size_ratio) and 1 <= self.size_ratio <= 10,
+               "[packing].size_ratio", self.size_ratio, "must lie in [1, 10]")
+        _check(len(self.diameters) >= 1 and all(_is_real(d) and d >= 1
+                                                for d in self.diameters),
+               "[packing].diameters", list(self.diameters),
+               "must be a non-empty list of diameters >= 1 (1 = the small disk)")
+        _check(all(isinstance(f, str) and f for f in self.files), "[packing].files",
+               list(self.files), "must be a list of file paths")
+
+
+@dataclasses.dataclass(frozen=True)
+class ContactSection:
+    """``[contact]``: the contact law (the seed's SI, eqs. S1–S3).
+
+    Attributes:
+      normal: ``"hertz"`` (k_n = k_n' sqrt(delta R_eff)) or ``"hooke"`` (constant k_n').
+      friction: Mindlin tangential force with Coulomb cap (false: frictionless).
+      k_n, k_t: k_n' and k_t' (force / length^(3/2) for Hertz).
+      gamma_n, gamma_t: gamma_n' and gamma_t' of the contact dashpots.
+      mu: disk–disk friction coefficient.
+      mu_wall: disk–wall friction coefficient.
+      reset_ratio: after a slip the tangential force is reset to ``reset_ratio * mu F_n``
+        (the seed: 0.8; LAMMPS: 1).
+    """
+
+    normal: str = "hertz"
+    friction: bool = True
+    k_n: float = 1e5
+    k_t: float = 1e5 * 2.0 / 7.0
+    gamma_n: float = 50.0
+    gamma_t: float = 25.0
+    mu: float = 0.1
+    mu_wall: float = 0.0
+    reset_ratio: float = 0.8
+
+    def validate(self):
+        _check(self.normal in ("hertz", "hooke"), "[contact].normal", self.normal,
+               'must be "hertz" or "hooke"')
+        _check(isinstance(self.friction, bool), "[contact].friction", self.friction,
+               "must be true or false")
+        for name in ("k_n", "k_t", "gamma_n", "gamma_t", "mu", "mu_wall"):
+            value = getattr(self, name)
+            minimum_ok = value > 0 if name == "k_n" else value >= 0
+            _check(_is_real(value) and minimum_ok, f"[contact].{name}", value,
+                   "must be > 0" if name == "k_n" else "must be >= 0")
+        _check(_is_real(self.reset_ratio) and 0 < self.reset_ratio <= 1,
+               "[contact].reset_ratio", self.reset_ratio, "must lie in (0, 1]")
+
+
+@dataclasses.dataclass(frozen=True)
+class ProtocolSection:
+    """``[protocol]``: the cyclic uniaxial loading.
+
+    Attributes:
+      p_max: turning pressure (force / length).
+      strain_step: wall strain per quasi-static step, relative to the starting box length
+        along x (each wall moves ``strain_step * L_x / 2``).
+      n_cycles: compression–decompression cycles.
+      p_tolerance: Φ_n(P_max) is measured at a P in ``[p_max, p_max (1 + p_tolerance)]``;
+        the last compression step is halved until it lands there.
+      p_zero: decompression ends at ``P <= p_zero * p_max``.
+      affine: displace the disks affinely with the walls before each relaxation.
+      loose_growth, loose_max_factor, loose_ceiling: below jamming (``P < p_zero p_max``)
+        the compression step grows by ``loose_growth`` per step up to
+        ``loose_max_factor * strain_step``; an enlarged step landing above
+        ``loose_ceiling * p_max`` is halved and redone.
+      max_refinements: step halvings allowed to land on P_max.
+      max_steps_per_leg: guard against a leg that never turns.
+    """
+
+    p_max: float = 2.0
+    strain_step: float = 2e-4
+    n_cycles: int = 5
+    p_tolerance: float = 0.02
+    p_zero: float = 1e-3
+    affine: bool = True
+    loose_growth: float = 2.0
+    loose_max_factor: float = 16.0
+    loose_ceiling: float = 0.02
+    max_refinements: int = 16
+    max_steps_per_leg: int = 5000
+
+    def validate(self):
+        _check(_is_real(self.p_max) and self.p_max > 0, "[protocol].p_max", self.p_max,
+               "must be > 0")
+        _check(_is_real(self.strain_step) and 0 < self.strain_step < 0.1,
+               "[protocol].strain_step", self.strain_step, "must lie in (0, 0.1)")
+        _check(_is_int(self.n_cycles) and self.n_cycles >= 1, "[protocol].n_cycles",
+               self.n_cycles, "must be an integer >= 1")
+        _check(_is_real(self.p_tolerance) and 0 < self.p_tolerance < 1,
+               "[protocol].p_tolerance", self.p_tolerance, "must lie in (0, 1)")
+        _check(_is_real(self.p_zero) and 0 < self.p_zero < 1, "[protocol].p_zero",
+               self.p_zero, "must lie in (0, 1)")
+        _check(isinstance(self.affine, bool), "[protocol].affine", self.affine,
+               "must be true or false")
+        _check(_is_real(self.loose_growth) and self.loose_growth >= 1,
+               "[protocol].loose_growth", self.loose_growth, "must be >= 1")
+        _check(_is_real(self.loose_max_factor) and self.loose_max_factor >= 1,
+               "[protocol].loose_max_factor", self.loose_max_factor, "must be >= 1")
+        _check(_is_real(self.loose_ceiling) and self.p_zero < self.loose_ceiling < 1,
+               "[protocol].loose_ceiling", self.loose_ceiling, "must lie in (p_zero, 1)")
+        for name in ("max_refinements", "max_steps_per_leg"):
+            value = getattr(self, name)
+            _check(_is_int(value) and value >= 1, f"[protocol].{name}", value,
+                   "must be an integer >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class RelaxSection:
+    """``[relax]``: mechanical equilibrium after each quasi-static step.
+
+    A state is in equilibrium when the largest residual force (or torque / radius) is at
+    most ``force_tolerance`` times the mean contact force, or at most
+    ``absolute_force * p_max`` (so that loose states near P = 0 are judged on the scale of
+    the loading), and the kinetic energy per disk is at most ``kinetic_tolerance`` times the
+    elastic energy per contact.
+
+    Attributes:
+      method: ``"fire"`` (FIRE 2.0, default) or ``"damped"`` (globally damped MD, the
+        seed's and LAMMPS's way).
+      dt: time step as a fraction of the Verlet bound 2 / omega_max of the stiffest contact
+        at ``overlap`` (FIRE: its largest step).
+      overlap: the largest overlap the time step must be stable at.
+      force_tolerance, absolute_force, kinetic_tolerance: the criteria above.
+      max_steps: iteration budget of one relaxation (reaching it is flagged in the rows).
+      global_damping: damping rate of ``method = "damped"`` (1 / time).
+    """
+
+    method: str = "fire"
+    dt: float = 0.5
+    overlap: float = 0.005
+    force_tolerance: float = 1e-4
+    absolute_force: float = 1e-4
+    kinetic_tolerance: float = 1e-6
+    max_steps: int = 100_000
+    global_damping: float = 1.0
+
+    def validate(self):
+        _check(self.method in ("fire", "damped"), "[relax].method", self.method,
+               'must be "fire" or "damped"')
+        _check(_is_real(self.dt) and 0 < self.dt <= 1, "[relax].dt", self.dt,
+               "must lie in (0, 1] (a fraction of the Verlet bound)")
+        _check(_is_real(self.overlap) and 0 < self.overlap < 0.5, "[relax].overlap",
+               self.overlap, "must lie in (0, 0.5)")
+        for name in ("force_tolerance", "kinetic_tolerance", "global_damping"):
+            value = getattr(self, name)
+            _check(_is_real(value) and value > 0, f"[relax].{name}", value, "must be > 0")
+        _check(_is_real(self.absolute_force) and self.absolute_force >= 0,
+               "[relax].absolute_force", self.absolute_force, "must be >= 0")
+        _check(_is_int(self.max_steps) and self.max_steps >= 1, "[relax].max_steps",
+               self.max_steps, "must be an integer >= 1")
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputSection:
+    """``[output]``: what is written besides the results file.
+
+    Attributes:
+      snapshots: write extended-XYZ snapshots at P_max and at P ≈ 0 of every cycle.
+      figures: write the figures at the end of ``jaxgran run``.
+    """
+
+    snapshots: bool = True
+    figures: bool = True
+
+    def validate(self):
+        for name in ("snapshots", "figures"):
+            value = getattr(self, name)
+            _check(isinstance(value, bool), f"[output].{name}", value,
+                   "must be true or false")
+
+
+_SECTIONS = {"run": RunSection, "packing": PackingSection, "contact": ContactSection,
+             "protocol": ProtocolSection, "relax": RelaxSection, "output": OutputSection}
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A whole run. Build it with :meth:`from_toml` or :meth:`from_dict`."""
+
+    run: RunSection = RunSection()
+    packing: PackingSection = PackingSection()
+    contact: ContactSection = ContactSection()
+    protocol: ProtocolSection = ProtocolSection()
+    relax: RelaxSection = RelaxSection()
+    output: OutputSection = OutputSection()
+    source: str | None = dataclasses.field(default=None, compare=False)
+
+    def __post_init__(self):
+        for name in _SECTIONS:
+            getattr(self, name).validate()
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str | None = None) -> "Config":
+        if not isinstance(data, dict):
+            raise ConfigError(f"a configuration is a table of sections, got {type(data)}")
+        sections = {}
+        for name, table in data.items():
+            if name not in _SECTIONS:
+                raise ConfigError(f"unknown section [{name}]{_suggest(name, _SECTIONS)}; "
+                                  f"the sections are {', '.join(f'[{s}]' for s in _SECTIONS)}")
+            if not isinstance(table, dict):
+                raise ConfigError(f"[{name}] must be a table of keys, got {table!r}")
+            sections[name] = _build(name, table)
+        return cls(**sections, source=source)
+
+    @classmethod
+    def from_toml(cls, path) -> "Config":
+        path = pathlib.Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"configuration file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{path} is not valid TOML: {err}") from None
+        packing = data.get("packing", {})
+        if isinstance(packing, dict) and packing.get("files"):
+            packing["files"] = [str((path.parent / f).resolve()) if not
+                                pathlib.Path(f).is_absolute() else f for f in packing["files"]]
+        return cls.from_dict(data, source=str(path))
+
+    def to_dict(self) -> dict:
+        """Every parameter, section by section (what the results file records)."""
+        return {name: _plain(dataclasses.asdict(getattr(self, name))) for name in _SECTIONS}
+
+    def replace(self, **sections) -> "Config":
+        """A copy with some keys changed: ``cfg.replace(protocol={"n_cycles": 3})``."""
+        data = self.to_dict()
+        for name, changes in sections.items():
+            if name not in _SECTIONS:
+                raise ConfigError(f"unknown section [{name}]{_suggest(name, _SECTIONS)}")
+            data[name].update(changes)
+        return Config.from_dict(data, source=self.source)
+
+    @property
+    def members(self) -> int:
+        return len(self.packing.files) if self.packing.files else self.run.members
+
+
+def _build(name: str, table: dict):
+    cls = _SECTIONS[name]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    values = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ConfigError(f"unknown key [{name}].{key}{_suggest(key, fields)}; the keys of "
+                              f"[{name}] are {', '.join(fields)} (see docs/config.md)")
+        default = fields[key].default
+        if isinstance(default, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(f"[{name}].{key} = {value!r}: must be a list")
+            value = tuple(value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"[{name}].{key} = {value!r}: must be true or false")
+        elif isinstance(default, float) and _is_int(value):
+            value = float(value)
+        elif isinstance(default, int) and isinstance(value, float) and value.is_integer():
+            value = int(value)
+        values[key] = value
+    return cls(**values)
+
+
+def _suggest(key, options) -> str:
+    close = difflib.get_close_matches(key, list(options), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
+def _plain(value: Any):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value

@@ -1,0 +1,80 @@
+"""A host-side progress display for long training runs (no dependency; stderr)."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+LEGS = ("compress", "decompress")
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(max(seconds, 0.0)))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+class Progress:
+    """One status line per quasi-static step: cycle, legs, P, Φ, iterations, time left.
+
+    On a terminal the line is redrawn in place; otherwise (a log file, CI) a line is
+    printed every ``every`` seconds. The time left is the mean time of the finished cycles
+    (the first includes compilation, so early estimates are pessimistic) times the cycles
+    left.
+    """
+
+    def __init__(self, n_cycles: int, p_max: float, *, first_cycle: int = 0, stream=None,
+                 every: float = 10.0, enabled: bool = True):
+        self.n_cycles, self.p_max = n_cycles, p_max
+        self.first_cycle = first_cycle
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every, self.enabled = every, enabled
+        self.start = self.cycle_start = time.time()
+        self.cycle_times: list[float] = []
+        self._last = 0.0
+
+    def time_left(self, target: int) -> float | None:
+        if not self.cycle_times:
+            return None
+        per_cycle = float(np.mean(self.cycle_times))
+        in_cycle = time.time() - self.cycle_start
+        return max(per_cycle - in_cycle, 0.0) + per_cycle * (self.n_cycles - target)
+
+    def step(self, info: dict) -> None:
+        if not self.enabled:
+            return
+        now = time.time()
+        if not self.tty and now - self._last < self.every:
+            return
+        self._last = now
+        target, leg, done = info["target"], info["leg"], info["done"]
+        active = ~done
+        legs = ", ".join(f"{int(np.sum(active & (leg == k)))} {name}"
+                         for k, name in enumerate(LEGS))
+        p = info["pressure"][active] if active.any() else info["pressure"]
+        phi = info["phi"][active] if active.any() else info["phi"]
+        left = self.time_left(target)
+        line = (f"cycle {target}/{self.n_cycles} [{legs}] P {p.min():.3g}..{p.max():.3g} "
+                f"(P_max {self.p_max:g}) phi {phi.min():.4f}..{phi.max():.4f} "
+                f"step {info['step']} its {int(np.max(info['iterations']))} | "
+                f"{_clock(now - self.start)} elapsed"
+                + (f", ~{_clock(left)} left" if left is not None else ""))
+        if self.tty:
+            self.stream.write("\r\033[K" + line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def cycle_done(self, n: int, summary: str) -> None:
+        now = time.time()
+        self.cycle_times.append(now - self.cycle_start)
+        self.cycle_start = now
+        if self.enabled:
+            prefix = "\r\033[K" if self.tty else ""
+            self.stream.write(f"{prefix}cycle {n}/{self.n_cycles} done in "
+                              f"{_clock(self.cycle_times[-1])}: {summary}\n")
+            self.stream.flush()

@@ -1,0 +1,149 @@
+"""The results file of a training run: one self-describing ``results.npz`` per run.
+
+Format: a numpy ``.npz`` archive (no dependency beyond numpy; h5py would add one for no
+gain at these sizes) holding
+
+* ``header``: a JSON document (format name and version, units, the full configuration,
+  seeds, jaxgran / jax / numpy / python versions, precision, device, derived settings such
+  as the time step, timings per cycle, relaxation counts, ``cycles_done`` and
+  ``complete``);
+* ``row_<field>``: every accepted quasi-static step of every member (see
+  :func:`jaxgran.protocol.run_cycles` for the fields);
+* ``cycle_<field>``: the per-cycle observables, shape (members, cycles done);
+* ``keys_*``: the disk–disk contacts at each turning point (pair keys i * N + j,
+  concatenated, with member / cycle / leg / offset index arrays);
+* ``checkpoint_*``: the ensemble at the end of the last finished cycle (positions,
+  velocities, angular velocities, walls, tangential histories by pair, dissipation
+  tallies), from which ``jaxgran run`` resumes.
+
+The file is rewritten after every cycle to a temporary name in the same folder, flushed to
+disk and renamed over the old one (``os.replace`` is atomic on POSIX), so a crash or an
+interrupt leaves either the previous complete file or the new one, never a torn file, and
+no finished cycle is lost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+
+import numpy as np
+
+FORMAT = "jaxgran-results"
+VERSION = 1
+UNITS = ("reduced: length = small-disk diameter, mass = disk mass, time = the unit that "
+         "makes k_n' (Hooke: force/length; Hertz: force/length^1.5) and gamma_n' numeric; "
+         "P = (sigma_xx + sigma_yy) / 2 is a force per length; energies in force x length")
+
+CHECKPOINT_FIELDS = ("position", "velocity", "angular_velocity", "wall_lo", "wall_hi",
+                     "wall_history", "slip", "contact_damping", "global_damping", "pair_idx",
+                     "pair_history")
+
+
+@dataclasses.dataclass
+class Results:
+    """A run's results (host numpy arrays).
+
+    Attributes:
+      header: the JSON header (dict).
+      rows: per-step rows, dict of arrays with a leading row axis.
+      table: per-cycle observables, dict of (members, cycles) arrays.
+      contact_keys: per member a list of (cycle, leg, int64 keys) at each turning point.
+      checkpoint: dict of arrays (:data:`CHECKPOINT_FIELDS`) or None.
+    """
+
+    header: dict
+    rows: dict
+    table: dict
+    contact_keys: list
+    checkpoint: dict | None = None
+
+    @property
+    def cycles_done(self) -> int:
+        return int(self.header.get("cycles_done", 0))
+
+    @property
+    def members(self) -> int:
+        return len(self.contact_keys)
+
+    def config(self):
+        from jaxgran.config import Config
+
+        return Config.from_dict(self.header["config"])
+
+    def save(self, path) -> pathlib.Path:
+        """Write atomically to ``path`` (a file, or a folder that gets ``results.npz``)."""
+        path = _file(path)
+        arrays = {"header": np.array(json.dumps(self.header, default=_json_default))}
+        arrays.update({f"row_{k}": np.asarray(v) for k, v in self.rows.items()})
+        arrays.update({f"cycle_{k}": np.asarray(v) for k, v in self.table.items()})
+        arrays.update(_flatten_keys(self.contact_keys))
+        if self.checkpoint is not None:
+            arrays.update({f"checkpoint_{k}": np.asarray(v) for k, v in self.checkpoint.items()})
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Results":
+        """Read a results file (or the ``results.npz`` in a folder)."""
+        path = _file(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no results file at {path}: run `jaxgran run CONFIG.toml "
+                                    f"--out {path.parent}` first")
+        with np.load(path, allow_pickle=False) as data:
+            header = json.loads(str(data["header"]))
+            if header.get("format") != FORMAT:
+                raise ValueError(f"{path} is not a jaxgran results file")
+            if header.get("version", 0) > VERSION:
+                raise ValueError(f"{path} has results format version {header['version']}; "
+                                 f"this jaxgran reads up to {VERSION}: upgrade jaxgran")
+            rows = {k[4:]: data[k] for k in data.files if k.startswith("row_")}
+            table = {k[6:]: data[k] for k in data.files if k.startswith("cycle_")}
+            checkpoint = {k[11:]: data[k] for k in data.files if k.startswith("checkpoint_")}
+            keys = _unflatten_keys(data, header["members"])
+        return cls(header=header, rows=rows, table=table, contact_keys=keys,
+                   checkpoint=checkpoint or None)
+
+
+def _file(path) -> pathlib.Path:
+    path = pathlib.Path(path)
+    return path if path.suffix == ".npz" else path / "results.npz"
+
+
+def _flatten_keys(contact_keys) -> dict:
+    member, cycle, leg, offsets, values = [], [], [], [0], []
+    for m, entries in enumerate(contact_keys):
+        for c, l, k in entries:
+            member.append(m)
+            cycle.append(c)
+            leg.append(l)
+            values.append(np.asarray(k, np.int64))
+            offsets.append(offsets[-1] + len(k))
+    return dict(keys_member=np.asarray(member, np.int64), keys_cycle=np.asarray(cycle, np.int64),
+                keys_leg=np.asarray(leg, np.int64), keys_offsets=np.asarray(offsets, np.int64),
+                keys_values=(np.concatenate(values) if values else np.zeros(0, np.int64)))
+
+
+def _unflatten_keys(data, members: int) -> list:
+    out = [[] for _ in range(members)]
+    off = data["keys_offsets"]
+    for i, (m, c, l) in enumerate(zip(data["keys_member"], data["keys_cycle"],
+                                       data["keys_leg"])):
+        out[int(m)].append((int(c), int(l), data["keys_values"][off[i]:off[i + 1]]))
+    return out
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value)} is not JSON serialisable")

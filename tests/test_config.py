@@ -1,0 +1,89 @@
+"""Configuration: TOML in, validated sections out, errors that name the key."""
+
+import pathlib
+import re
+
+import pytest
+
+from jaxgran.config import Config, ConfigError
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_defaults_round_trip_through_dict():
+    cfg = Config()
+    again = Config.from_dict(cfg.to_dict())
+    assert again == cfg
+    assert again.to_dict()["protocol"]["p_max"] == cfg.protocol.p_max
+
+
+def test_toml_values_are_read(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[run]\nmembers = 3\n[contact]\nmu = 0.3\nk_n = 20000\n'
+                    '[protocol]\nn_cycles = 7\n')
+    cfg = Config.from_toml(path)
+    assert (cfg.run.members, cfg.contact.mu, cfg.protocol.n_cycles) == (3, 0.3, 7)
+    assert isinstance(cfg.contact.k_n, float) and cfg.contact.k_n == 2e4
+    assert cfg.source == str(path)
+
+
+@pytest.mark.parametrize("text, named", [
+    ("[contact]\nmuu = 0.3\n", r"\[contact\]\.muu.*did you mean 'mu'"),
+    ("[protokol]\np_max = 1\n", r"unknown section \[protokol\].*did you mean 'protocol'"),
+    ("[contact]\nmu = -0.1\n", r"\[contact\]\.mu = -0\.1"),
+    ("[protocol]\nstrain_step = 0.5\n", r"\[protocol\]\.strain_step"),
+    ("[protocol]\nn_cycles = 0\n", r"\[protocol\]\.n_cycles"),
+    ("[run]\nprecision = \"float16\"\n", r"\[run\]\.precision"),
+    ("[relax]\nmethod = \"newton\"\n", r"\[relax\]\.method"),
+    ("[packing]\nphi = 0.9\n", r"\[packing\]\.phi.*loose"),
+    ("[protocol]\naffine = 1\n", r"\[protocol\]\.affine.*true or false"),
+    ("[contact]\nreset_ratio = 1.5\n", r"\[contact\]\.reset_ratio"),
+    ("[run]\nmembers = 2.5\n", r"\[run\]\.members"),
+])
+def test_bad_input_is_an_error_naming_the_key(tmp_path, text, named):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=named):
+        Config.from_toml(path)
+
+
+def test_missing_and_malformed_files(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        Config.from_toml(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[run\nmembers = 2\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        Config.from_toml(bad)
+
+
+def test_replace_validates():
+    cfg = Config().replace(protocol={"n_cycles": 3})
+    assert cfg.protocol.n_cycles == 3
+    with pytest.raises(ConfigError, match="n_cycles"):
+        Config().replace(protocol={"n_cycles": -1})
+    with pytest.raises(ConfigError, match="unknown key"):
+        Config().replace(protocol={"cycles": 3})
+
+
+def test_relative_packing_files_resolve_next_to_the_toml(tmp_path):
+    (tmp_path / "sub").mkdir()
+    path = tmp_path / "sub" / "c.toml"
+    path.write_text('[packing]\nfiles = ["a.npz", "b.data"]\n')
+    cfg = Config.from_toml(path)
+    assert cfg.packing.files == (str(tmp_path / "sub" / "a.npz"),
+                                 str(tmp_path / "sub" / "b.data"))
+    assert cfg.members == 2
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "experiments").glob("*.toml")))
+def test_every_preset_is_valid(name):
+    cfg = Config.from_toml(ROOT / "experiments" / name)
+    assert cfg.protocol.n_cycles >= 1
+
+
+def test_every_key_is_documented():
+    doc = (ROOT / "docs" / "config.md").read_text()
+    for section, values in Config().to_dict().items():
+        assert f"[{section}]" in doc, section
+        for key in values:
+            assert re.search(rf"`{key}`", doc), f"[{section}].{key} is not in docs/config.md"

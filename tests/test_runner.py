@@ -1,0 +1,148 @@
+"""A whole run from a Config: results file, checkpoint/resume, snapshots, CLI."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran.cli import main
+from jaxgran.config import Config, ConfigError
+from jaxgran.io.configuration import read_extxyz
+from jaxgran.results import Results
+from jaxgran.runner import run
+
+TINY = Config.from_dict({
+    "run": {"name": "tiny", "members": 2, "seed": 3},
+    "packing": {"n": 40, "phi": 0.76},
+    "protocol": {"p_max": 10.0, "strain_step": 3e-3, "n_cycles": 2},
+    "output": {"figures": False},
+})
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    out = tmp_path_factory.mktemp("straight")
+    return out, run(TINY, out, progress=False)
+
+
+def test_results_file_is_self_describing(straight):
+    out, results = straight
+    back = Results.load(out)
+    h = back.header
+    assert h["complete"] and h["cycles_done"] == 2
+    assert h["config"] == TINY.to_dict()
+    assert h["seeds"] == [3, 4] and h["members"] == 2 and h["n"] == 40
+    assert "small-disk diameter" in h["units"] and h["precision"] == "float64"
+    for key in ("jaxgran", "jax", "numpy", "python", "relaxation", "cycle_wall_time_s"):
+        assert key in h
+    assert h["relaxation"]["dt_max"] < h["relaxation"]["verlet_bound"]
+    assert len(h["cycle_wall_time_s"]) == 2
+    assert back.table["area"].shape == (2, 2)
+    np.testing.assert_array_equal(back.rows["pressure"], results.rows["pressure"])
+    assert back.rows["stress"].shape[1:] == (2, 2)
+    assert back.rows["wall_force"].shape[1:] == (4, 2)
+    assert np.all(back.rows["status"] == jg.status.CONVERGED)
+    assert h["not_converged"] == 0 and h["relaxations"] == back.rows["status"].size
+    # every turning point has its contacts; areas are positive
+    assert [len(k) for k in back.contact_keys] == [4, 4]
+    assert np.all(back.table["area"] > 0)
+    assert not (out / "results.npz.tmp").exists()
+
+
+def test_phi_max_is_interpolated_at_p_max(straight):
+    _, results = straight
+    t = results.table
+    # landed rows lie within the window above P_max; the interpolated Phi lies below them
+    assert np.all(t["p_landed"] >= 10.0) and np.all(t["p_landed"] <= 10.0 * 1.02)
+    assert np.all(t["phi_max"] <= t["phi_landed"])
+    assert np.all(t["phi_landed"] - t["phi_max"] < 3e-3 * 0.8)
+
+
+def test_snapshots_at_every_turning_point(straight):
+    out, results = straight
+    frames = read_extxyz(out / "snapshots" / "member_01.xyz")
+    assert [(f["info"]["cycle"], f["info"]["point"]) for f in frames] == [
+        (1, "P_max"), (1, "P_zero"), (2, "P_max"), (2, "P_zero")]
+    r = results.rows
+    sel = (r["member"] == 1) & r["landed"]
+    np.testing.assert_allclose([f["info"]["P"] for f in frames[::2]], r["pressure"][sel])
+    assert frames[0]["position"].shape == (40, 2)
+    # the walls in the frame are the compressed ones: Phi from the frame matches the row
+    f = frames[0]
+    area = np.prod(f["hi"] - f["lo"])
+    np.testing.assert_allclose(np.pi * np.sum(f["radius"] ** 2) / area, f["info"]["phi"],
+                               rtol=1e-9)
+
+
+def test_resume_continues_exactly(straight, tmp_path):
+    _, whole = straight
+    first = run(TINY.replace(protocol={"n_cycles": 1}), tmp_path, progress=False)
+    assert first.cycles_done == 1 and first.checkpoint is not None
+    resumed = run(TINY, tmp_path, progress=False)
+    assert resumed.cycles_done == 2 and resumed.header["resumed"]
+    for key in ("pressure", "phi", "slip", "cycle", "leg", "iterations"):
+        np.testing.assert_allclose(resumed.rows[key], whole.rows[key], rtol=1e-9, atol=1e-12,
+                                   err_msg=key)
+    np.testing.assert_allclose(resumed.table["area"], whole.table["area"], rtol=1e-9)
+    # a finished run is returned as it is, not recomputed
+    again = run(TINY, tmp_path, progress=False)
+    assert again.header["wall_time_s"] == resumed.header["wall_time_s"]
+
+
+def test_another_configuration_is_refused(straight):
+    out, _ = straight
+    with pytest.raises(ConfigError, match="another configuration"):
+        run(TINY.replace(contact={"mu": 0.3}), out, progress=False)
+
+
+def test_interrupted_write_leaves_the_previous_file(straight, monkeypatch, tmp_path):
+    _, results = straight
+    path = results.save(tmp_path)
+    before = path.read_bytes()
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", crash)
+    with pytest.raises(KeyboardInterrupt):
+        results.save(tmp_path)
+    assert path.read_bytes() == before
+    assert Results.load(tmp_path).cycles_done == 2
+
+
+def test_cli_analyze_json_and_plot(straight, capsys):
+    out, results = straight
+    assert main(["analyze", str(out), "--json", "--bootstrap", "20"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["run"]["members"] == 2 and data["cycles"]["n"] == [1, 2]
+    np.testing.assert_allclose(data["cycles"]["area_mean"],
+                               np.mean(results.table["area"], axis=0))
+    assert data["fits"]["area"]["ok"] is False  # two cycles: too few for a fit, and said so
+    assert "needs" in data["fits"]["area"]["reason"]
+    assert main(["plot", str(out)]) == 0
+    for name in ("fig3_loops.png", "fig4_area.png", "fig6_slip.png", "fig8_low_high.png"):
+        assert os.path.getsize(out / "figures" / name) > 1000
+
+
+def test_cli_errors_name_the_problem(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[contact]\nfriction_coefficient = 0.3\n")
+    assert main(["run", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "friction_coefficient" in capsys.readouterr().err
+    assert main(["analyze", str(tmp_path / "nothing")]) == 2
+    assert "no results file" in capsys.readouterr().err
+    assert main([]) == 2
+    assert "jaxgran run" in capsys.readouterr().out
+
+
+def test_float64_needs_x64():
+    import jax
+
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ConfigError, match="jax_enable_x64"):
+            run(TINY, None, progress=False)
+    finally:
+        jax.config.update("jax_enable_x64", True)
