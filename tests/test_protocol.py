@@ -78,6 +78,58 @@ def test_cycle_table_observables(ensemble_run):
                   & (table["network_change_pmax"][:, 1] <= 1))
 
 
+def test_loose_steps_grow_but_loaded_legs_keep_the_resolution(ensemble_run):
+    rows, packings = ensemble_run
+    for m, packing in enumerate(packings):
+        sel = (rows["member"] == m) & (rows["cycle"] == 0) & (rows["leg"] == 0)
+        phi, p = rows["phi"][sel], rows["pressure"][sel]
+        # one requested step shortens L by s L0: Phi -> Phi L / (L - s L0), L / L0 = phi0 / Phi
+        s = PROTOCOL.strain_step
+        full = phi[:-1] * s / (phi[0] / phi[:-1] - s) * (1 + 1e-9)
+        dphi = np.diff(phi)
+        loose = p[:-1] < PROTOCOL.p_zero * PROTOCOL.p_max
+        loaded = p[:-1] >= PROTOCOL.loose_ceiling * PROTOCOL.p_max
+        assert np.all(dphi[loaded] <= full[loaded])   # the loaded leg at full resolution
+        # and no enlarged step jumped far into the loaded regime
+        jumped = dphi > 1.5 * full
+        assert np.all(p[1:][jumped] <= PROTOCOL.loose_ceiling * PROTOCOL.p_max)
+
+
+def test_a_loose_start_is_crossed_with_growing_steps():
+    model, pair_fns, config, system, state, _ = _setup([2], phi=0.70)
+    protocol = LoadingProtocol(p_max=10.0, strain_step=1e-3, n_cycles=1, loose_growth=2.0,
+                               loose_max_factor=16.0)
+    _, _, rows = run_cycles(model, pair_fns, config, protocol, system, state)
+    comp = (rows["cycle"] == 0) & (rows["leg"] == 0)
+    phi, p = rows["phi"][comp], rows["pressure"][comp]
+    s = protocol.strain_step
+    # wall travel per step in requested steps: L / L0 = phi0 / Phi
+    ratio = -np.diff(phi[0] / phi) / s
+    loose = p[:-1] < protocol.p_zero * protocol.p_max
+    # steps double while loose, up to 16 requested steps
+    assert ratio[loose].max() == pytest.approx(16, rel=1e-9)
+    assert ratio.max() < 16 * (1 + 1e-9)
+    np.testing.assert_allclose(ratio[:5], [1, 2, 4, 8, 16], rtol=1e-9)
+    # with fixed steps crossing 0.70 -> jamming would take > 100 steps; here far fewer
+    first_loaded = np.flatnonzero(p >= protocol.p_zero * protocol.p_max)[0]
+    assert (phi[first_loaded] - phi[0]) / (phi[0] * protocol.strain_step) > 3 * first_loaded
+    assert np.all(rows["status"] == jg.status.CONVERGED)
+
+
+def test_phi_at_p_max_is_interpolated(ensemble_run):
+    rows, _ = ensemble_run
+    raw = cycle_table(rows)
+    exact = cycle_table(rows, p_max=PROTOCOL.p_max)
+    np.testing.assert_array_equal(raw["phi_max"], raw["phi_landed"])
+    for m in range(2):
+        sel = rows["member"] == m
+        phi, p, landed = rows["phi"][sel], rows["pressure"][sel], rows["landed"][sel]
+        for n, k in enumerate(np.flatnonzero(landed)):
+            expect = np.interp(PROTOCOL.p_max, p[k - 1:k + 1], phi[k - 1:k + 1])
+            assert exact["phi_max"][m, n] == pytest.approx(expect, rel=1e-14)
+            assert phi[k - 1] <= exact["phi_max"][m, n] <= phi[k]
+
+
 def test_loop_area_of_known_polygons():
     # rectangle 0.1 x 2 traversed up one side and down the other, closed along P = 0
     phi = np.array([0.80, 0.80, 0.90, 0.90])
