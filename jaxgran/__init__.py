@@ -14,7 +14,13 @@ Layout (one responsibility per module):
   stress     Love–Weber stress, pressure, packing fraction
   engine     host drivers: overflow reallocation, status -> errors
   packing    random starting configurations
-  io/        LAMMPS reference runner and data files
+  io/        starting configurations, snapshots, LAMMPS reference runner and data files
+  protocol/  cyclic uniaxial training: quasi-static step, ensemble driver, observables
+  config     the TOML run configuration; runner: run(config); results: the results file
+  analysis/  power-law fits (optax) with a bootstrap; plots: the seed's figures
+
+The training workflow: ``run(Config.from_toml(path), out)``, then ``analyze(results)`` and
+``plot(results, folder)`` (also the ``jaxgran`` command).
 """
 
 from jaxgran import status
@@ -51,7 +57,15 @@ from jaxgran.walls import Walls, displace_walls, make_walls
 
 __version__ = "0.1.0"
 
+# The training workflow (imports the pieces above).
+from jaxgran.config import Config, ConfigError  # noqa: E402
+from jaxgran.results import Results  # noqa: E402
+from jaxgran.runner import run  # noqa: E402
+from jaxgran.analysis.report import analyze  # noqa: E402
+from jaxgran.plots import plot  # noqa: E402
+
 __all__ = [
+    "Config", "ConfigError", "Results", "analyze", "plot", "run",
     "ContactModel", "ContactParams", "DampedConfig", "Dissipation", "FireConfig",
     "ForceResult", "Packing", "PairList", "PairListFns", "Particles", "RelaxResult", "State",
     "System", "Tolerance", "Walls", "bidisperse_radii", "check_time_step", "compute_forces",

@@ -9,6 +9,7 @@ running it again with the same configuration and output folder.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 import pathlib
@@ -64,12 +65,8 @@ def build_model(config: Config):
 
 
 def build_protocol(config: Config) -> LoadingProtocol:
-    p = config.protocol
-    return LoadingProtocol(p_max=p.p_max, strain_step=p.strain_step, n_cycles=p.n_cycles,
-                           p_tolerance=p.p_tolerance, p_zero=p.p_zero, affine=p.affine,
-                           loose_growth=p.loose_growth, loose_max_factor=p.loose_max_factor,
-                           loose_ceiling=p.loose_ceiling, max_refinements=p.max_refinements,
-                           max_steps_per_leg=p.max_steps_per_leg)
+    # [protocol] is LoadingProtocol's keyword list (compression along x, axis 0)
+    return LoadingProtocol(**dataclasses.asdict(config.protocol))
 
 
 def build_relaxation(config: Config, model, params, packings):
@@ -146,6 +143,8 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         table = cycle_table(merged, keys, p_max=protocol.p_max)
         header["cycles_done"] = n
         header["cycle_wall_time_s"].append(round(time.time() - shown.cycle_start, 3))
+        header.setdefault("step_calls_per_cycle", []).append(calls["n"])
+        calls["n"] = 0
         header["wall_time_s"] = round(header.get("wall_time_before_s", 0.0)
                                       + time.time() - t0, 3)
         header["relaxations"] = int(merged["status"].size)
@@ -164,7 +163,13 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         state_of["results"] = result
         shown.cycle_done(n, _summary(table, n - 1))
 
-    run_cycles(model, pair_fns, relaxation, protocol, system, state, progress=shown.step,
+    calls = {"n": 0}
+
+    def step(info):
+        calls["n"] += 1
+        shown.step(info)
+
+    run_cycles(model, pair_fns, relaxation, protocol, system, state, progress=step,
                on_cycle=on_cycle, first_cycle=first, overlap=config.relax.overlap,
                initial_length=[float(p.hi[0] - p.lo[0]) for p in packings])
     return state_of.get("results", previous)

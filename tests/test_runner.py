@@ -146,3 +146,25 @@ def test_float64_needs_x64():
             run(TINY, None, progress=False)
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+def test_packings_from_files_and_polydisperse(tmp_path):
+    from jaxgran.io.configuration import save_packing
+    from jaxgran.io.lammps import write_data
+    from jaxgran.runner import build_packings
+
+    made = build_packings(TINY)
+    save_packing(tmp_path / "a.npz", made[0])
+    write_data(tmp_path / "b.data", made[1].position, made[1].radius, made[1].lo, made[1].hi)
+    toml = tmp_path / "files.toml"
+    toml.write_text('[packing]\nfiles = ["a.npz", "b.data"]\n')
+    loaded = build_packings(Config.from_toml(toml))
+    assert len(loaded) == 2
+    np.testing.assert_array_equal(loaded[0].position, made[0].position)
+    np.testing.assert_allclose(loaded[1].position, made[1].position, rtol=1e-12)
+    np.testing.assert_allclose(loaded[1].radius, made[1].radius, rtol=1e-12)
+    poly = build_packings(Config.from_dict({"run": {"members": 1}, "packing": {
+        "n": 40, "dispersity": "polydisperse", "diameters": [1.0, 1.1, 1.2, 1.4]}}))
+    diameters, counts = np.unique(np.round(2 * poly[0].radius, 12), return_counts=True)
+    np.testing.assert_allclose(diameters, [1.0, 1.1, 1.2, 1.4])
+    assert list(counts) == [10, 10, 10, 10]
