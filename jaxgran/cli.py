@@ -93,7 +93,15 @@ def _run(args) -> int:
     print(f"jaxgran run {args.config} -> {args.out}: {config.members} x {config.packing.n} "
           f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
           f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)
-    results = run(config, args.out, progress=not args.quiet, resume=not args.no_resume)
+    try:
+        results = run(config, args.out, progress=not args.quiet, resume=not args.no_resume)
+    except KeyboardInterrupt:
+        from jaxgran.results import Results
+
+        done = Results.load(args.out).cycles_done if (args.out / "results.npz").exists() else 0
+        print(f"\ninterrupted: {done} finished cycles are saved in {args.out / 'results.npz'}; "
+              f"rerun the same command to resume", file=sys.stderr)
+        return 130
     h = results.header
     print(f"done: {h['cycles_done']} cycles, {h['relaxations']} relaxations "
           f"({h['not_converged']} not converged), {h['force_evaluations']} force evaluations "

@@ -15,6 +15,7 @@ import os
 import pathlib
 import platform
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -112,6 +113,14 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         raise ConfigError('[run].precision = "float64" needs 64-bit JAX: call '
                           'jax.config.update("jax_enable_x64", True) first (the jaxgran CLI '
                           'does), or set precision = "float32"')
+    if config.run.precision == "float32" and config.relax.force_tolerance < 1e-3:
+        # Positions are absolute coordinates of order the box size L: float32 resolves
+        # them to ~6e-8 L, so a contact of stiffness k ~ k_n' sqrt(delta R) cannot balance
+        # better than ~k * 6e-8 L, a few 1e-4 of its force at these overlaps.
+        warnings.warn(f"float32 with [relax].force_tolerance = {config.relax.force_tolerance:g}"
+                      f": float32 positions limit the force balance to about 1e-3 of the "
+                      f"contact force, so relaxations may end at max_steps (flagged); use "
+                      f"float64 or force_tolerance >= 1e-3", RuntimeWarning, stacklevel=2)
     out = None if out is None else pathlib.Path(out)
     previous = _previous(config, out, resume)
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
