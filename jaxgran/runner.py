@@ -109,18 +109,7 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
       ConfigError: float64 requested without ``jax_enable_x64``, or ``out`` holds a run of
         another configuration.
     """
-    if config.run.precision == "float64" and not jax.config.jax_enable_x64:
-        raise ConfigError('[run].precision = "float64" needs 64-bit JAX: call '
-                          'jax.config.update("jax_enable_x64", True) first (the jaxgran CLI '
-                          'does), or set precision = "float32"')
-    if config.run.precision == "float32" and config.relax.force_tolerance < 1e-3:
-        # Positions are absolute coordinates of order the box size L: float32 resolves
-        # them to ~6e-8 L, so a contact of stiffness k ~ k_n' sqrt(delta R) cannot balance
-        # better than ~k * 6e-8 L, a few 1e-4 of its force at these overlaps.
-        warnings.warn(f"float32 with [relax].force_tolerance = {config.relax.force_tolerance:g}"
-                      f": float32 positions limit the force balance to about 1e-3 of the "
-                      f"contact force, so relaxations may end at max_steps (flagged); use "
-                      f"float64 or force_tolerance >= 1e-3", RuntimeWarning, stacklevel=2)
+    check_precision(config)
     out = None if out is None else pathlib.Path(out)
     previous = _previous(config, out, resume)
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
@@ -182,6 +171,22 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
                on_cycle=on_cycle, first_cycle=first, overlap=config.relax.overlap,
                initial_length=[float(p.hi[0] - p.lo[0]) for p in packings])
     return state_of.get("results", previous)
+
+
+def check_precision(config: Config) -> None:
+    """Refuse float64 without 64-bit JAX; warn when float32 cannot reach the tolerance."""
+    if config.run.precision == "float64" and not jax.config.jax_enable_x64:
+        raise ConfigError('[run].precision = "float64" needs 64-bit JAX: call '
+                          'jax.config.update("jax_enable_x64", True) first (the jaxgran CLI '
+                          'does), or set precision = "float32"')
+    if config.run.precision == "float32" and config.relax.force_tolerance < 1e-3:
+        # Positions are absolute coordinates of order the box size L: float32 resolves
+        # them to ~6e-8 L, so a contact of stiffness k ~ k_n' sqrt(delta R) cannot balance
+        # better than ~k * 6e-8 L, a few 1e-4 of its force at these overlaps.
+        warnings.warn(f"float32 with [relax].force_tolerance = {config.relax.force_tolerance:g}"
+                      f": float32 positions limit the force balance to about 1e-3 of the "
+                      f"contact force, so relaxations may end at max_steps (flagged); use "
+                      f"float64 or force_tolerance >= 1e-3", RuntimeWarning, stacklevel=3)
 
 
 def checkpoint(system, state) -> dict:

@@ -168,3 +168,17 @@ def test_packings_from_files_and_polydisperse(tmp_path):
     diameters, counts = np.unique(np.round(2 * poly[0].radius, 12), return_counts=True)
     np.testing.assert_allclose(diameters, [1.0, 1.1, 1.2, 1.4])
     assert list(counts) == [10, 10, 10, 10]
+
+
+def test_float32_with_a_tolerance_it_cannot_reach_warns():
+    import warnings
+
+    from jaxgran.runner import check_precision
+
+    with pytest.warns(RuntimeWarning, match="float32 positions limit the force balance"):
+        check_precision(TINY.replace(run={"precision": "float32"}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_precision(TINY.replace(run={"precision": "float32"},
+                                     relax={"force_tolerance": 1e-3}))
+        check_precision(TINY)
