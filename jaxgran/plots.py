@@ -142,11 +142,15 @@ def _area(plt, results, analysis):
         _errorbar(ax, n, _arr(per["area_mean"]), _arr(per["area_sem"]),
                   label=r"$A_n$ (no fit: %s)" % (fit or {}).get("reason", "too few cycles"))
         ax.set_ylabel(r"$A_n = \oint P\,d\Phi$ [force/length]")
+    return _log_log(ax, fig, f"{_title(results)}\nloop area, ensemble mean $\\pm$ s.e.m. "
+                    f"(Fig. 4)")
+
+
+def _log_log(ax, fig, title):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("cycle $n$")
-    ax.set_title(f"{_title(results)}\nloop area, ensemble mean $\\pm$ s.e.m. (Fig. 4)",
-                 fontsize=9)
+    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     return fig
 
@@ -163,21 +167,17 @@ def _compaction(plt, results, analysis):
         ax.plot(grid, fit["amplitude"] * grid ** -fit["exponent"], "b-",
                 label=(f"fit: {fit['amplitude']:.3g} $n^{{-{fit['exponent']:.3f}}}$, "
                        f"b = {fit['exponent']:.3f} $\\pm$ {fit['exponent_err']:.3f}"))
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("cycle $n$")
     ax.set_ylabel(r"$X_n = \Phi_{n+1}(P_{max}) - \Phi_n(P_{max})$")
-    ax.set_title(f"{_title(results)}\ncompaction per cycle (Fig. 5)", fontsize=9)
-    ax.legend(fontsize=8)
-    return fig
+    return _log_log(ax, fig, f"{_title(results)}\ncompaction per cycle (Fig. 5)")
 
 
 def _slip(plt, results, analysis):
     fig, ax = plt.subplots(figsize=(6, 4.5))
     per = analysis["cycles"]
     n = _arr(per["n"])
-    ax.errorbar(n, _arr(per["slip_normalised_mean"]), yerr=np.nan_to_num(_arr(per["slip_normalised_sem"])),
-                fmt="ko-", ms=4, capsize=2, lw=0.8)
+    ax.errorbar(n, _arr(per["slip_normalised_mean"]),
+                yerr=np.nan_to_num(_arr(per["slip_normalised_sem"])), fmt="ko-", ms=4,
+                capsize=2, lw=0.8)
     ax.set_xscale("log")
     ax.set_xlabel("cycle $n$")
     ax.set_ylabel(r"$S_n = \Delta E_{f,n} / \Delta E_{f,1}$")
