@@ -33,6 +33,7 @@ from jaxgran.integrate import (
     initial_state,
     velocity_verlet,
     verlet_step,
+    verlet_step_batch,
 )
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.packing import (
@@ -72,5 +73,5 @@ __all__ = [
     "contact_params", "critical_time_step", "damped_relax", "displace_walls", "fire_relax",
     "initial_state", "love_weber_stress", "make_particles", "make_walls", "packing_fraction",
     "pair_list_fns", "polydisperse_radii", "pressure", "random_packing", "relax", "simulate",
-    "stack_pair_lists", "status", "stress_trace", "velocity_verlet", "verlet_step", "wall_pressure",
+    "stack_pair_lists", "status", "stress_trace", "velocity_verlet", "verlet_step", "verlet_step_batch", "wall_pressure",
 ]

@@ -116,6 +116,26 @@ def _force_vectors(geometry, law):
             + law.tangential_force[..., None] * tangent(geometry.normal))
 
 
+def _accumulate(n, seg_i, seg_j, pair_f, torque_i, torque_j):
+    """(N, 3) sums of (F_x, F_y, tau) over the pair ends.
+
+    Force and torque travel together: one scatter per pair end instead of one per
+    quantity. The i ends are added first, then the j ends, each in slot order (slots are
+    sorted by pair key), so the sum does not depend on when the list was rebuilt.
+    Empty slots scatter into the extra row N, which is dropped.
+    """
+    end_i = jnp.stack([pair_f[:, 0], pair_f[:, 1], torque_i], axis=1)
+    end_j = jnp.stack([-pair_f[:, 0], -pair_f[:, 1], torque_j], axis=1)
+    zeros = jnp.zeros((n + 1, 3), pair_f.dtype)
+    return zeros.at[seg_i].add(end_i).at[seg_j].add(end_j)[:n]
+
+
+def _sum_walls(values):
+    """Sum over the wall axis (1) of an (N, 4, ...) array, written out: XLA:CPU lowers a
+    4-wide ``jnp.sum`` to a separate reduction kernel that costs more than the wall law."""
+    return values[:, 0] + values[:, 1] + values[:, 2] + values[:, 3]
+
+
 def compute_forces(
     model: ContactModel,
     params: ContactParams,
@@ -154,19 +174,19 @@ def compute_forces(
     valid = idx[0] < n
     seg_i = jnp.where(valid, idx[0], n)
     seg_j = jnp.where(valid, idx[1], n)
+    if model.friction:
+        torque_i = -pg.arm_i * pl.tangential_force
+        torque_j = -pg.arm_j * pl.tangential_force
+        wall_torque = _sum_walls(-wg.arm_i * wl.tangential_force)
+    else:
+        torque_i = torque_j = jnp.zeros_like(pl.tangential_force)
+        wall_torque = jnp.zeros(n, position.dtype)
     # One segment sum over both ends of every pair: each pair is evaluated once.
     segments = jnp.concatenate([seg_i, seg_j])
     force = jax.ops.segment_sum(jnp.concatenate([pair_f, -pair_f]), segments,
-                                num_segments=n + 1)[:n]
-    force = force + jnp.sum(wall_f, axis=1)
-    if model.friction:
-        torque = jax.ops.segment_sum(
-            jnp.concatenate([-pg.arm_i * pl.tangential_force,
-                             -pg.arm_j * pl.tangential_force]),
-            segments, num_segments=n + 1)[:n]
-        torque = torque + jnp.sum(-wg.arm_i * wl.tangential_force, axis=1)
-    else:
-        torque = jnp.zeros(n, position.dtype)
+                                num_segments=n + 1)[:n] + _sum_walls(wall_f)
+    torque = jax.ops.segment_sum(jnp.concatenate([torque_i, torque_j]), segments,
+                                 num_segments=n + 1)[:n] + wall_torque
     stress = (love_weber_stress(pg.branch, pair_f, pg.touching, walls.area)
               + love_weber_stress(wg.branch, wall_f, wg.touching, walls.area))
     contact_point = position[:, None, :] - wg.branch

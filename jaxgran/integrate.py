@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -89,18 +90,24 @@ def velocity_verlet(model: ContactModel, pair_fns: PairListFns, dt, *,
     return Integrator(init_fn, step_fn)
 
 
-def verlet_step(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
-    """One velocity-Verlet step; returns ``(new_state, force_result)``."""
+def _drift(model, system: System, state: State, dt):
+    """Half kick and drift: (position, velocity, angular_velocity) at the half step."""
+    particles = system.particles
+    velocity = state.velocity + 0.5 * dt * state.force / particles.mass[:, None]
+    position = state.position + dt * velocity
+    if model.friction:
+        angular_velocity = state.angular_velocity + 0.5 * dt * state.torque / particles.inertia
+    else:
+        angular_velocity = state.angular_velocity
+    return position, velocity, angular_velocity
+
+
+def _kick(model, system: System, state: State, pairs: PairList, drifted, dt, global_damping):
+    """Forces at the drifted positions, then the second half kick."""
     particles = system.particles
     mass = particles.mass[:, None]
     inertia = particles.inertia
-    velocity = state.velocity + 0.5 * dt * state.force / mass
-    position = state.position + dt * velocity
-    if model.friction:
-        angular_velocity = state.angular_velocity + 0.5 * dt * state.torque / inertia
-    else:
-        angular_velocity = state.angular_velocity
-    pairs = pair_fns.update(position, state.pairs, friction=model.friction)
+    position, velocity, angular_velocity = drifted
     half = _replace(state, position=position, velocity=velocity,
                     angular_velocity=angular_velocity)
     result = evaluate(model, system, half, pairs, dt)
@@ -111,19 +118,41 @@ def verlet_step(model, pair_fns, system: System, state: State, dt, global_dampin
     velocity = velocity + 0.5 * dt * force / mass
     if model.friction:
         angular_velocity = angular_velocity + 0.5 * dt * torque / inertia
-    pairs = _replace(pairs, history=result.pair_history)
     new = State(
         position=position,
         velocity=velocity,
         angular_velocity=angular_velocity,
         force=force,
         torque=torque,
-        pairs=pairs,
+        pairs=_replace(pairs, history=result.pair_history),
         wall_history=result.wall_history,
         dissipation=state.dissipation.add(result.slip_energy, dt * result.damping_power,
                                           dt * global_power),
     )
     return new, result
+
+
+def verlet_step(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
+    """One velocity-Verlet step; returns ``(new_state, force_result)``."""
+    drifted = _drift(model, system, state, dt)
+    pairs = pair_fns.update(drifted[0], state.pairs, friction=model.friction)
+    return _kick(model, system, state, pairs, drifted, dt, global_damping)
+
+
+def verlet_step_batch(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
+    """:func:`verlet_step` for a stacked ensemble, with one rebuild decision for all.
+
+    Under plain ``jax.vmap(verlet_step)`` the rebuild ``lax.cond`` becomes a select that
+    rebuilds every member at every step (3-8x slower). Here the members drift under
+    ``vmap``, the list is checked once for the batch (:meth:`PairListFns.update_batch`),
+    and the forces and kicks run under ``vmap`` again. Rebuilding a member earlier than it
+    needs changes nothing (slots are sorted by pair key), so each member's trajectory is
+    the one it has alone, bit for bit.
+    """
+    drifted = jax.vmap(lambda sy, st: _drift(model, sy, st, dt))(system, state)
+    pairs = pair_fns.update_batch(drifted[0], state.pairs, friction=model.friction)
+    return jax.vmap(lambda sy, st, p, d: _kick(model, sy, st, p, d, dt, global_damping))(
+        system, state, pairs, drifted)
 
 
 def critical_time_step(model: ContactModel, params: ContactParams, particles: Particles,

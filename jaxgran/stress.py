@@ -32,7 +32,9 @@ def love_weber_stress(branch, force, mask, area) -> jnp.ndarray:
     weighted = jnp.where(mask[..., None], force, 0.0)
     flat_l = branch.reshape(-1, 2)
     flat_f = weighted.reshape(-1, 2)
-    return jnp.einsum("ca,cb->ab", flat_l, flat_f) / area
+    # A reduction, not einsum: a dot_general's blocking (and so its rounding) depends on
+    # the batch size and the device count; this sum's order does not.
+    return jnp.sum(flat_l[:, :, None] * flat_f[:, None, :], axis=0) / area
 
 
 def pressure(stress) -> jnp.ndarray:

@@ -1,0 +1,74 @@
+"""Spread an ensemble over devices with ``jax.sharding`` (one mesh axis, ``"ensemble"``).
+
+An ensemble is a stacked pytree whose every array leaf has the members on axis 0
+(:func:`jaxgran.protocol.ensemble.prepare_ensemble`). Placing those leaves with
+``NamedSharding(mesh, P("ensemble"))`` is all it takes: every jitted function of jaxgran
+(``verlet_step_batch``, ``fire_relax_batch``, the quasi-static step) then runs each
+device's members on that device, and XLA inserts the one cross-device reduction the batch
+needs (the batch-wide rebuild decision, and FIRE's "all members converged" test). There is
+no scheduler of our own.
+
+* One host, several GPUs: ``shard_ensemble(tree, ensemble_mesh())``.
+* CPU cores as devices: ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` set before
+  jax is imported gives two CPU devices (the test suite checks that two devices give
+  bit-identical results to one).
+* Several hosts: call ``jax.distributed.initialize()`` on every process first;
+  ``jax.devices()`` then lists the devices of all hosts and the same mesh spans them.
+
+A member never crosses a device, so a member's trajectory is the one it has alone.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "ensemble"
+
+
+def ensemble_mesh(devices=None) -> Mesh:
+    """A one-axis mesh named ``"ensemble"`` over ``devices`` (default: all devices)."""
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("ensemble_mesh needs at least one device")
+    return Mesh(np.array(devices), (AXIS,))
+
+
+def usable_devices(members: int, devices=None) -> list:
+    """The largest prefix of ``devices`` whose length divides ``members``."""
+    devices = list(jax.devices() if devices is None else devices)
+    count = len(devices)
+    while count > 1 and members % count:
+        count -= 1
+    return devices[:count]
+
+
+def shard_ensemble(tree, mesh: Mesh):
+    """Place every array leaf of a stacked ensemble with its axis 0 split over ``mesh``.
+
+    Args:
+      tree: a pytree whose array leaves all have the members on axis 0.
+      mesh: from :func:`ensemble_mesh`.
+
+    Returns:
+      The same tree with its leaves on the mesh's devices.
+
+    Raises:
+      ValueError: the number of members is not a multiple of the number of devices (say
+        which numbers would work), or a leaf has no member axis.
+    """
+    size = mesh.shape[AXIS]
+    leaves = [x for x in jax.tree_util.tree_leaves(tree) if hasattr(x, "shape")]
+    members = {x.shape[0] if x.ndim else None for x in leaves}
+    if None in members or len(members) != 1:
+        raise ValueError("shard_ensemble needs a stacked ensemble: every array leaf with "
+                         f"the members on axis 0 (leading sizes seen: {sorted(map(str, members))})")
+    (count,) = members
+    if count % size:
+        raise ValueError(f"{count} members cannot be split evenly over {size} devices: use a "
+                         f"multiple of {size} members, or {len(usable_devices(count, range(size)))} "
+                         "devices (jaxgran.sharding.usable_devices)")
+    sharding = NamedSharding(mesh, PartitionSpec(AXIS))
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, sharding) if hasattr(x, "shape") else x, tree)

@@ -1,0 +1,65 @@
+"""Run a small ensemble on one device and sharded over two; print a JSON verdict.
+
+Run by tests/test_sharding.py in a fresh interpreter, because the number of CPU devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=2``) is fixed when jax starts.
+"""
+
+import json
+import sys
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxgran as jg  # noqa: E402
+from jaxgran._dataclass import replace  # noqa: E402
+from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
+from jaxgran.relax import fire_relax_batch  # noqa: E402
+from jaxgran.sharding import ensemble_mesh, shard_ensemble  # noqa: E402
+
+MEMBERS, N, STEPS = 4, 60, 600
+
+
+def main():
+    model = jg.ContactModel()
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    packings = [jg.random_packing(N, phi=0.8, seed=s) for s in range(MEMBERS)]
+    pair_fns, system, state = prepare_ensemble(model, params, packings)
+    rng = np.random.default_rng(1)
+    state = replace(state, velocity=jnp.asarray(rng.normal(size=state.velocity.shape)))
+    dt = 0.05 * jg.critical_time_step(model, params, jg.make_particles(packings[0].radius), 0.05)
+
+    @jax.jit
+    def md(system, state):
+        def body(s, _):
+            return jg.verlet_step_batch(model, pair_fns, system, s, dt)[0], None
+        return jax.lax.scan(body, state, None, length=STEPS)[0]
+
+    bound = jg.critical_time_step(model, params, jg.make_particles(packings[0].radius), 0.05)
+    config = jg.FireConfig(dt_start=0.05 * bound, dt_max=0.3 * bound)
+    relax = jax.jit(lambda sy, st: fire_relax_batch(model, pair_fns, config, sy, st))
+
+    one = (md(system, state), relax(system, state))
+    mesh = ensemble_mesh()
+    sharded_system, sharded_state = shard_ensemble((system, state), mesh)
+    two = (md(sharded_system, sharded_state), relax(sharded_system, sharded_state))
+    placed = {str(d) for d in two[0].position.sharding.device_set}
+    paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_flatten_with_path(one)[0]]
+    leaves_one = jax.tree_util.tree_leaves(one)
+    leaves_two = jax.tree_util.tree_leaves(two)
+    differing = [k for k, (a, b) in enumerate(zip(leaves_one, leaves_two))
+                 if not np.array_equal(np.asarray(a), np.asarray(b))]
+    print(json.dumps(dict(
+        devices=len(jax.devices()), placed_on=len(placed), leaves=len(leaves_one),
+        differing=[paths[k] for k in differing],
+        relative_difference=[float(np.max(np.abs(np.asarray(leaves_one[k]) - np.asarray(leaves_two[k])))
+                                   / np.max(np.abs(np.asarray(leaves_one[k])))) for k in differing], rebuilds=np.asarray(one[0].pairs.rebuilds).tolist(),
+        relax_status=np.asarray(one[1].status).tolist(),
+        relax_iterations=np.asarray(one[1].iterations).tolist())))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
