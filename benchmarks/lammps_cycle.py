@@ -182,6 +182,7 @@ if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from jaxgran.io.lammps import (  # noqa: E402  (numpy + stdlib; lammps imported lazily)
+    SETUP_COMMANDS,
     _LMP_STYLE_ATOM,
     _LMP_TYPE_ARRAY,
     _fmt,
@@ -291,15 +292,7 @@ class _Sim:
         self.command_log = []
         ntypes = classes.shape[0]
         extra = f" extra/atom/types {ntypes - 1}" if ntypes > 1 else ""
-        self._commands([
-            "units lj",
-            "dimension 2",
-            "boundary f f p",
-            "atom_style sphere",
-            "atom_modify map array sort 0 0.0",
-            "comm_modify vel yes",
-            f"read_data {data_file}{extra}",
-        ])
+        self._commands([*SETUP_COMMANDS, f"read_data {data_file}{extra}"])
         nlocal, _ = _local_order(self.lmp, self.n)
         ids = np.array(self.lmp.numpy.extract_atom("id"), dtype=np.int64)[:nlocal]
         self.lmp.numpy.extract_atom("type")[:nlocal] = self.type_of[ids - 1]

@@ -43,12 +43,15 @@ class RunSection:
       members: number of configurations trained together (``vmap``ped).
       seed: random seed of member 0; member k uses ``seed + k``.
       precision: ``"float64"`` (default) or ``"float32"``.
+      devices: devices to spread the members over (``jax.sharding``): 1 (default) keeps
+        them on one device, 0 uses as many of ``jax.devices()`` as divide ``members``.
     """
 
     name: str = "jaxgran"
     members: int = 4
     seed: int = 0
     precision: str = "float64"
+    devices: int = 1
 
     def validate(self):
         _check(isinstance(self.name, str), "[run].name", self.name, "must be a string")
@@ -58,6 +61,8 @@ class RunSection:
                "must be an integer >= 0")
         _check(self.precision in ("float64", "float32"), "[run].precision", self.precision,
                'must be "float64" or "float32"')
+        _check(_is_int(self.devices) and self.devices >= 0, "[run].devices", self.devices,
+               "must be an integer >= 0 (0: all devices that divide the members)")
 
 
 @dataclasses.dataclass(frozen=True)

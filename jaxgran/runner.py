@@ -32,6 +32,7 @@ from jaxgran.particles import make_particles
 from jaxgran.progress import Progress
 from jaxgran.protocol import COMPRESS, LoadingProtocol, cycle_table, run_cycles
 from jaxgran.protocol.ensemble import prepare_ensemble, stack
+from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 from jaxgran.relax import DampedConfig, FireConfig, Tolerance
 from jaxgran.results import FORMAT, UNITS, VERSION, Results
 from jaxgran.state import Dissipation
@@ -127,6 +128,13 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         first = previous.cycles_done
         system, state = restore(model, pair_fns, system, state, previous.checkpoint)
         rows_before, keys_before = previous.rows, previous.contact_keys
+    devices = usable_devices(config.members)
+    if config.run.devices:
+        devices = devices[:1] if config.run.devices == 1 else usable_devices(
+            config.members, jax.devices()[:config.run.devices])
+    if len(devices) > 1:  # members spread over the devices; each member stays on one
+        system, state = shard_ensemble((system, state), ensemble_mesh(devices))
+    header["devices"] = len(devices)
     shown = Progress(protocol.n_cycles, protocol.p_max, first_cycle=first, stream=stream,
                      enabled=progress)
     if previous is not None and progress:

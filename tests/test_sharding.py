@@ -37,6 +37,13 @@ def test_two_cpu_devices_give_the_results_of_one():
     # round-off.
     assert set(verdict["differing"]) <= {"[1].forces.boundary_stress"}
     assert all(r < 1e-12 for r in verdict["relative_difference"])
+    # The runner, [run].devices = 0 (both devices) against 1: the same steps, relaxation
+    # iterations and contacts; the loop areas to round-off (P comes from the stress sums).
+    assert verdict["runner_devices"] == [1, 2]
+    assert verdict["runner_rows_equal"]
+    one, two = (np.array(a) for a in verdict["runner_area"])
+    assert np.all(one > 0)
+    np.testing.assert_allclose(two, one, rtol=1e-10)
 
 
 def test_shard_ensemble_places_members_and_refuses_uneven_splits():

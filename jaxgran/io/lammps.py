@@ -290,6 +290,17 @@ def read_data(path) -> dict:
 # --------------------------------------------------------------------------------------
 
 
+# The first commands of every jaxgran LAMMPS input (explained in granular_input_script).
+SETUP_COMMANDS = (
+    "units lj",
+    "dimension 2",
+    "boundary f f p",
+    "atom_style sphere",
+    "atom_modify map array sort 0 0.0",
+    "comm_modify vel yes",
+)
+
+
 def granular_input_script(data_file, *, k_n, k_t, gamma_n, gamma_t, mu, dt, skin,
                           walls=False, box_lo=None, box_hi=None, n_steps=None,
                           record_every=None, dump_file=None) -> str:
@@ -362,12 +373,7 @@ def granular_input_script(data_file, *, k_n, k_t, gamma_n, gamma_t, mu, dt, skin
     model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
     lines = [
         "# jaxgran reference run: 2D Hertz-Mindlin frictional disks (LAMMPS GRANULAR)",
-        "units lj",
-        "dimension 2",
-        "boundary f f p",
-        "atom_style sphere",
-        "atom_modify map array sort 0 0.0",
-        "comm_modify vel yes",
+        *SETUP_COMMANDS,
         f"read_data {data_file}",
         f"neighbor {_fmt(skin)} bin",
         "neigh_modify every 1 delay 0 check yes",

@@ -52,7 +52,17 @@ def main():
     leaves_two = jax.tree_util.tree_leaves(two)
     differing = [k for k, (a, b) in enumerate(zip(leaves_one, leaves_two))
                  if not np.array_equal(np.asarray(a), np.asarray(b))]
+    # The training runner with [run].devices = 0 (both devices) against 1.
+    cfg = jg.Config.from_dict(dict(
+        run=dict(name="sharded", members=2, seed=0), packing=dict(n=64, phi=0.75),
+        protocol=dict(p_max=2.0, strain_step=1e-3, n_cycles=1),
+        output=dict(snapshots=False, figures=False)))
+    runs = [jg.run(cfg.replace(run={"devices": d}), None, progress=False) for d in (1, 0)]
     print(json.dumps(dict(
+        runner_devices=[r.header["devices"] for r in runs],
+        runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
+        runner_rows_equal=all(np.array_equal(runs[0].rows[k], runs[1].rows[k])
+                              for k in ("phi", "iterations", "contacts", "cycle", "leg")),
         devices=len(jax.devices()), placed_on=len(placed), leaves=len(leaves_one),
         differing=[paths[k] for k in differing],
         relative_difference=[float(np.max(np.abs(np.asarray(leaves_one[k]) - np.asarray(leaves_two[k])))

@@ -1,0 +1,151 @@
+"""Where one MD step's time goes: the force evaluation taken apart, stage by stage.
+
+Each stage is timed on its own in a jitted ``lax.fori_loop`` over a stacked ensemble
+(``vmap``), cumulatively: gather the pair ends; + contact geometry; + contact law; +
+accumulation onto the disks (segment sums); the wall contacts alone; the whole
+``compute_forces`` with only what a step uses, and with every diagnostic (stress,
+energies, counts); the skin check; a forced rebuild of the pair list with the history
+remap; and a full batched Verlet step (``verlet_step_batch``) against plain ``vmap`` of
+``verlet_step`` (which rebuilds every member at every step). Differences between
+consecutive stages are what each stage costs.
+
+    python benchmarks/profile_step.py [--members 10] [--n 1000] [--iterations 200]
+
+Float64, Hertz-Mindlin, mu = 0.3, Phi = 0.84 squeezed 0.5 %; one CPU device (pin it with
+``taskset -c 0`` for a single-core figure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import jaxgran as jg  # noqa: E402
+from compare_lammps import dense_packings, time_step  # noqa: E402
+from jaxgran.forces import _force_vectors, pair_contacts, wall_contacts  # noqa: E402
+from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--members", type=int, default=10)
+    parser.add_argument("--n", type=int, default=1000)
+    parser.add_argument("--iterations", type=int, default=200)
+    args = parser.parse_args()
+    b, n, k_iter = args.members, args.n, args.iterations
+    model = jg.ContactModel()
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3)
+    packings = dense_packings(n, b)
+    pair_fns, system, state = prepare_ensemble(model, params, packings)
+    dt = time_step(packings[0])
+    print(f"{b} x {n} disks, pair capacity {state.pairs.capacity} per member, "
+          f"backend {jax.default_backend()}, {os.cpu_count()} cores")
+
+    def pairs_of(sy, st, eps):
+        return pair_contacts(model, sy.params, sy.particles, st.position + eps, st.velocity,
+                             st.angular_velocity, st.pairs.idx, st.pairs.history, dt)
+
+    def gather(sy, st, eps):
+        x, idx = st.position + eps, st.pairs.idx
+        i = jnp.where(idx[0] < n, idx[0], 0)
+        j = jnp.where(idx[0] < n, idx[1], 0)
+        return (jnp.sum(x[i] - x[j]) + jnp.sum(st.velocity[i] - st.velocity[j])
+                + jnp.sum(st.angular_velocity[i] + st.angular_velocity[j])
+                + jnp.sum(sy.particles.radius[i] + sy.particles.radius[j]))
+
+    def geometry(sy, st, eps):
+        g, _ = pairs_of(sy, st, eps)
+        return jnp.sum(g.overlap) + jnp.sum(g.slip_velocity) + jnp.sum(g.normal_velocity)
+
+    def law(sy, st, eps):
+        _, law_ = pairs_of(sy, st, eps)
+        return jnp.sum(law_.normal_force) + jnp.sum(law_.tangential_force) + jnp.sum(law_.history)
+
+    def accumulate(sy, st, eps):
+        g, law_ = pairs_of(sy, st, eps)
+        idx = st.pairs.idx
+        valid = idx[0] < n
+        seg = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
+        pf = _force_vectors(g, law_)
+        f = jax.ops.segment_sum(jnp.concatenate([pf, -pf]), seg, num_segments=n + 1)
+        t = jax.ops.segment_sum(jnp.concatenate([-g.arm_i * law_.tangential_force,
+                                                 -g.arm_j * law_.tangential_force]),
+                                seg, num_segments=n + 1)
+        return jnp.sum(f) + jnp.sum(t) + jnp.sum(law_.history)
+
+    def walls(sy, st, eps):
+        g, law_ = wall_contacts(model, sy.params, sy.particles, sy.walls, st.position + eps,
+                                st.velocity, st.angular_velocity, st.wall_history, dt)
+        return jnp.sum(_force_vectors(g, law_)) + jnp.sum(law_.history)
+
+    def forces(sy, st, eps, everything=False):
+        r = jg.compute_forces(model, sy.params, sy.particles, sy.walls, st.position + eps,
+                              st.velocity, st.angular_velocity, st.pairs.idx,
+                              st.pairs.history, st.wall_history, dt)
+        if everything:
+            return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(r))
+        return (jnp.sum(r.force) + jnp.sum(r.torque) + jnp.sum(r.pair_history)
+                + jnp.sum(r.wall_history))
+
+    def skin_check(sy, st, eps):
+        return pair_fns.needs_rebuild(st.position + eps, st.pairs).astype(jnp.float64)
+
+    def rebuild(sy, st, eps):
+        p = pair_fns.rebuild(st.position + eps, st.pairs)
+        return jnp.sum(p.history) + jnp.sum(p.idx)
+
+    def looped(one):
+        def run(sy, st):
+            def body(_, acc):
+                return acc + 1e-30 * jax.vmap(one)(sy, st, acc)
+            return jax.lax.fori_loop(0, k_iter, body, jnp.zeros(b))
+        return run
+
+    def batched_step(sy, st):
+        def body(s, _):
+            return jg.verlet_step_batch(model, pair_fns, sy, s, dt)[0], None
+        return jax.lax.scan(body, st, None, length=k_iter)[0]
+
+    def vmapped_step(sy, st):
+        def body(s, _):
+            return jax.vmap(lambda a, c: jg.verlet_step(model, pair_fns, a, c, dt)[0])(sy, s), None
+        return jax.lax.scan(body, st, None, length=k_iter)[0]
+
+    stages = [
+        ("gather pair ends", looped(gather)),
+        ("+ contact geometry", looped(geometry)),
+        ("+ contact law", looped(law)),
+        ("+ segment sums onto disks", looped(accumulate)),
+        ("wall contacts alone", looped(walls)),
+        ("compute_forces (what a step uses)", looped(forces)),
+        ("compute_forces (every diagnostic)", looped(lambda a, c, e: forces(a, c, e, True))),
+        ("skin check", looped(skin_check)),
+        ("forced rebuild + history remap", looped(rebuild)),
+        ("verlet_step_batch (full step)", batched_step),
+        ("vmap(verlet_step) (rebuilds always)", vmapped_step),
+    ]
+    print(f"{'stage':38s} {'ms per call':>12s} {'particle-its/s':>15s}")
+    for name, fn in stages:
+        g = jax.jit(fn)
+        jax.block_until_ready(g(system, state))
+        best = float("inf")
+        for _ in range(3):
+            t = time.perf_counter()
+            jax.block_until_ready(g(system, state))
+            best = min(best, time.perf_counter() - t)
+        print(f"{name:38s} {best / k_iter * 1e3:12.3f} {b * n * k_iter / best:15.3e}",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
