@@ -45,6 +45,10 @@ class RunSection:
       precision: ``"float64"`` (default) or ``"float32"``.
       devices: devices to spread the members over (``jax.sharding``): 1 (default) keeps
         them on one device, 0 uses as many of ``jax.devices()`` as divide ``members``.
+      skin: neighbour-list skin in small diameters: pairs of centres closer than one
+        large diameter plus ``skin`` are listed, and the list is rebuilt before any disk
+        has moved ``skin / 2``. It changes the cost, not the physics (no contact is ever
+        missed); see ``docs/accuracy.md``.
     """
 
     name: str = "jaxgran"
@@ -52,6 +56,7 @@ class RunSection:
     seed: int = 0
     precision: str = "float64"
     devices: int = 1
+    skin: float = 0.3
 
     def validate(self):
         _check(isinstance(self.name, str), "[run].name", self.name, "must be a string")
@@ -63,6 +68,8 @@ class RunSection:
                'must be "float64" or "float32"')
         _check(_is_int(self.devices) and self.devices >= 0, "[run].devices", self.devices,
                "must be an integer >= 0 (0: all devices that divide the members)")
+        _check(_is_real(self.skin) and 0 < self.skin <= 2, "[run].skin", self.skin,
+               "must lie in (0, 2] small diameters")
 
 
 @dataclasses.dataclass(frozen=True)

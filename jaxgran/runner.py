@@ -120,7 +120,8 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
     model, params = build_model(config)
     protocol = build_protocol(config)
     relaxation, bound = build_relaxation(config, model, params, packings)
-    pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=_dtype(config))
+    pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=_dtype(config),
+                                               skin=config.run.skin)
     header = _header(config, packings, relaxation, bound, previous)
     first = 0
     rows_before, keys_before = None, [[] for _ in packings]
@@ -304,6 +305,10 @@ def _merge(before, now: dict) -> dict:
     keys = [k for k in now if k not in ("contact_keys", "turning_positions")]
     if before is None:
         return {k: now[k] for k in keys}
+    # a field added since the earlier part was written (e.g. ``displacement``) is NaN there
+    size = len(before["member"])
+    before = {k: before[k] if k in before else np.full((size,) + now[k].shape[1:], np.nan)
+              for k in keys}
     return {k: np.concatenate([before[k], now[k]]) if now[k].size else before[k] for k in keys}
 
 

@@ -126,7 +126,9 @@ def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state
       accepted (member, step): ``member, cycle, leg, phi, pressure, stress (2, 2),
       wall_force (4, 2), contacts, wall_contacts, sliding, normal_energy,
       tangential_energy, slip, contact_damping, global_damping, iterations, status,
-      landed`` (True on the row that reached P_max) plus ``contact_keys``: per member a
+      landed`` (True on the row that reached P_max), ``displacement`` (the inward wall
+      displacement of the step, each x wall; 0 on step 0: replaying these reproduces the
+      path, see :mod:`jaxgran.gradients.forward`) plus ``contact_keys``: per member a
       list of (cycle, leg, int64 array of pair keys in contact) at each turning point, and
       ``turning_positions``: per member a list of (cycle, leg, (N, 2) positions, wall lo,
       wall hi) there. With
@@ -160,7 +162,7 @@ def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state
                 f"starting packing is already compressed past the turning point; generate it "
                 f"looser (lower phi) or raise p_max")
         _record(rows, result, loop.system, radius, np.ones(size, bool), loop.cycle, loop.leg,
-                np.zeros(size, bool), p)
+                np.zeros(size, bool), p, np.zeros(size))
     for target in range(int(first_cycle) + 1, protocol.n_cycles + 1):
         _advance(fn, pair_fns, config, protocol, target, loop, rows, turning, positions,
                  radius, progress)
@@ -251,7 +253,7 @@ def _advance(fn, pair_fns, config, protocol, target, loop: _Loop, rows, turning,
         loop.state = _select(mask, result.state, loop.state)
         landed = accept & (leg == COMPRESS) & (p >= protocol.p_max)
         unloaded = accept & (leg == DECOMPRESS) & (p <= protocol.p_zero * protocol.p_max)
-        _record(rows, result, new_system, radius, accept, cycle, leg, landed, p)
+        _record(rows, result, new_system, radius, accept, cycle, leg, landed, p, displacement)
         for k in np.flatnonzero(landed | unloaded):
             x = np.asarray(result.state.position[k])
             turning[k].append((int(cycle[k]), int(leg[k]), _contact_keys(
@@ -299,7 +301,8 @@ def _warn(out, protocol):
 
 _ROW_KEYS = ("member", "cycle", "leg", "phi", "pressure", "stress", "wall_force", "contacts",
              "wall_contacts", "sliding", "normal_energy", "tangential_energy", "slip",
-             "contact_damping", "global_damping", "iterations", "status", "landed")
+             "contact_damping", "global_damping", "iterations", "status", "landed",
+             "displacement")
 
 
 def _step_with_room(fn, pair_fns, system, state, displacement):
@@ -311,7 +314,7 @@ def _step_with_room(fn, pair_fns, system, state, displacement):
     raise st.RelaxationError("neighbour list still overflows after reallocation")
 
 
-def _record(rows, result, system, radius, accept, cycle, leg, landed, p):
+def _record(rows, result, system, radius, accept, cycle, leg, landed, p, displacement):
     f = result.forces
     d = result.state.dissipation
     phi = np.pi * np.sum(radius**2, axis=-1) / np.asarray(system.walls.area)
@@ -322,7 +325,8 @@ def _record(rows, result, system, radius, accept, cycle, leg, landed, p):
                   tangential_energy=np.asarray(f.tangential_energy), slip=np.asarray(d.slip),
                   contact_damping=np.asarray(d.contact_damping),
                   global_damping=np.asarray(d.global_damping),
-                  iterations=np.asarray(result.iterations), status=np.asarray(result.status))
+                  iterations=np.asarray(result.iterations), status=np.asarray(result.status),
+                  displacement=np.asarray(displacement, float))
     for k in np.flatnonzero(accept):
         rows["member"].append(k)
         rows["cycle"].append(cycle[k])

@@ -1,0 +1,34 @@
+"""Derivatives of what a granular physicist measures, by three paths.
+
+* :mod:`~jaxgran.gradients.forward`: ``jax.jvp`` / ``jax.jacfwd`` through relaxations,
+  quasi-static steps, legs and whole cycles (a recorded path replayed as one pure
+  function); the FIRE iterations and the tangential history are differentiated.
+* :mod:`~jaxgran.gradients.implicit`: reverse mode at a relaxed state, by implicit
+  differentiation of the force balance (``custom_vjp``, matrix-free GMRES adjoint).
+* :mod:`~jaxgran.gradients.dynamics`: reverse mode through a fixed number of Verlet
+  steps (``lax.scan`` with nested checkpointing, memory ~ sqrt(steps)).
+
+Where the maps are not smooth (contacts made or broken, slips starting) the derivative is
+one-sided; :func:`~jaxgran.gradients.forward.path_events` counts those events. See
+``docs/gradients.md``.
+"""
+
+from jaxgran.gradients.forward import (
+    PARAMETERS,
+    Path,
+    ReplayOutput,
+    cycle_observables,
+    member_output,
+    padded_displacements,
+    path_events,
+    replay,
+    run_replay,
+    system_tangent,
+    with_params,
+)
+from jaxgran.gradients.implicit import Adjoint, equilibrium, newton_polish, solve_adjoint
+
+__all__ = ["PARAMETERS", "Adjoint", "Path", "ReplayOutput", "cycle_observables",
+           "member_output", "padded_displacements",
+           "equilibrium", "newton_polish", "path_events", "replay", "run_replay",
+           "solve_adjoint", "system_tangent", "with_params"]
