@@ -264,7 +264,10 @@ def plot(data, folder) -> None:
                ("curve", r"rms $|\Delta P(\Phi)|/P_{max}$")]
     colors = dict(dt="C0", tol="C1", strain="C2", skin="C3", combo="C4", default="k")
     for start in ("loose", "trained"):
-        recs = [r for r in data["records"] if r["start"] == start and r["label"] != "reference"]
+        recs = [r for r in data["records"] if r["start"] == start
+                and not r["label"].startswith("reference")]
+        noise = [r for r in data["records"] if r["start"] == start
+                 and r["label"].startswith("reference, x")]
         if not recs:
             continue
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
@@ -278,6 +281,9 @@ def plot(data, folder) -> None:
                 ax.scatter(c, e, color=colors[kind], s=28, zorder=3)
                 ax.annotate(r["label"], (c, e), fontsize=6, xytext=(3, 2),
                             textcoords="offset points")
+            if noise:
+                ax.axhline(max(noise[0][key], 1e-12), color="0.5", ls=":", lw=1,
+                           label="reference against its 1e-10 twin (round-off floor)")
             front = pareto(cost, err)
             ax.plot(cost[front], err[front], "k--", lw=0.8, label="Pareto front")
             ax.set_xscale("log")
@@ -287,7 +293,7 @@ def plot(data, folder) -> None:
             ax.grid(alpha=0.3, which="both")
         for kind, c in colors.items():
             axes[0].scatter([], [], color=c, label=kind)
-        axes[0].legend(fontsize=7)
+        axes[0].legend(fontsize=6)
         fig.suptitle(f"{start} start: {data['members']} x {data['n']} disks, mu = "
                      f"{data['mu']}, one cycle to P_max = {data['p_max']} against the "
                      f"float64 reference (dt 0.25, tol 1e-6, strain 5e-5); reduced units")

@@ -370,3 +370,55 @@ def test_gradients_finite_through_a_slip_and_an_opening_contact():
     assert int(np.min(contacts)) < int(np.max(contacts))  # contacts opened or closed
     assert all(np.isfinite(float(x)) for x in jax.tree_util.tree_leaves(g))
     assert float(g.mu) != 0.0
+
+
+# --- calibration ---------------------------------------------------------------------
+
+def test_calibration_recovers_a_hidden_stiffness_from_a_csv_loop(sticking, tmp_path):
+    """A loop made with a hidden k_n', written to CSV and read back: Adam on the jvp
+    gradient recovers k_n' (a smooth, sticking path), and the CSV rebuilds the wall path."""
+    from jaxgran.calibration import (LoopFit, LoopTarget, calibrate, save_csv,
+                                     target_from_csv)
+
+    model, pair_fns, config, system, state = sticking
+    d = 2e-4 * float(system.walls.lengths[0])
+    displacement = np.array([d, d, d, -d, -d, -d])
+    hidden = with_params(system, k_n=jnp.asarray(1.2e4), k_t=jnp.asarray(1.2e4 * 2 / 7))
+    _, _, out = run_replay(model, pair_fns, config, hidden, state, displacement)
+    made = LoopTarget(displacement=displacement, phi=np.asarray(out.phi),
+                      pressure=np.asarray(out.pressure), p_max=float(np.max(out.pressure)),
+                      source="hidden k_n = 1.2e4")
+    save_csv(made, tmp_path / "loop.csv")
+    radius = np.asarray(system.particles.radius)
+    target = target_from_csv(tmp_path / "loop.csv", disk_area=float(np.pi * np.sum(radius**2)),
+                             lengths=np.asarray(system.walls.lengths), p_max=made.p_max)
+    np.testing.assert_allclose(target.displacement, displacement, rtol=0, atol=1e-12)
+    fit = LoopFit(model, pair_fns, config, system, state, target, names=("k_n",))
+    assert fit.loss(np.log([1.2e4])) < 1e-20
+    result = calibrate(fit, {"k_n": 1e4}, steps=25, learning_rate=0.05)
+    assert abs(result.values["k_n"] - 1.2e4) / 1.2e4 < 1e-2
+    assert result.loss < fit.loss(np.log([1e4])) * 1e-3
+    assert result.values["k_t"] == pytest.approx(result.values["k_n"] * 2 / 7)
+
+
+def test_replay_that_overflows_its_pair_list_is_regrown_not_truncated():
+    """No contact is dropped in a replay: a path that outgrows the list's capacity is rerun
+    with more room and gives the pressures of a replay that had room from the start."""
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    results = []
+    for multiplier in (1.0, 3.0):
+        model, pair_fns, system, state = make_scene(30, phi=0.8, seed=3, params=params,
+                                                    capacity_multiplier=multiplier)
+        config = _fire(model, system, jg.Tolerance(force_tolerance=1e-6,
+                                                   kinetic_tolerance=1e-12))
+        state = jg.relax(model, pair_fns, config, system, state, overlap=0.05).state
+        # a list allocated at the relaxed positions with `multiplier` times the room
+        state = dataclasses.replace(state, pairs=pair_fns.allocate(state.position,
+                                                                   previous=state.pairs))
+        d = 1e-2 * float(system.walls.lengths[0])
+        capacity = int(state.pairs.capacity)
+        _, s, out = run_replay(model, pair_fns, config, system, state, np.full(10, d))
+        results.append((capacity, int(s.pairs.capacity), np.asarray(out.pressure)))
+    (cap_small, grown, p_small), (cap_large, _, p_large) = results
+    assert grown > cap_small  # it did overflow and was regrown
+    np.testing.assert_allclose(p_small, p_large, rtol=1e-9, atol=1e-12)

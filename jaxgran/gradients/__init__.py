@@ -18,6 +18,7 @@ from jaxgran.gradients.forward import (
     Path,
     ReplayOutput,
     cycle_observables,
+    loop_sensitivities,
     member_output,
     padded_displacements,
     path_events,
@@ -29,6 +30,6 @@ from jaxgran.gradients.forward import (
 from jaxgran.gradients.implicit import Adjoint, equilibrium, newton_polish, solve_adjoint
 
 __all__ = ["PARAMETERS", "Adjoint", "Path", "ReplayOutput", "cycle_observables",
-           "member_output", "padded_displacements",
+           "loop_sensitivities", "member_output", "padded_displacements",
            "equilibrium", "newton_polish", "path_events", "replay", "run_replay",
            "solve_adjoint", "system_tangent", "with_params"]

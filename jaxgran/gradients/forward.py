@@ -200,11 +200,37 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
                                     f"{st.ADVICE[st.NON_FINITE]}")
         if not np.any(codes == st.OVERFLOW):
             return result
-        # capacity is static in a scan: start the whole path with twice the room
-        capacity, cells = PairListFns.capacities(state.pairs)
-        state = replace(state, pairs=pair_fns.allocate(
-            state.position, previous=state.pairs, min_capacity=2 * capacity,
-            min_cell_capacity=cells))
+        state = doubled_room(pair_fns, state)
+    raise st.RelaxationError(f"replay still overflows its pair list after {reallocations} "
+                             f"reallocations")
+
+
+def doubled_room(pair_fns, state):
+    """``state`` with twice the pair capacity (a replay's capacity is static in its scan,
+    so an overflow anywhere on the path is met by starting it with more room)."""
+    capacity, cells = PairListFns.capacities(state.pairs)
+    if state.position.ndim == 2:
+        pairs = pair_fns.allocate(state.position, previous=state.pairs,
+                                  min_capacity=2 * capacity, min_cell_capacity=cells)
+    else:
+        from jaxgran.engine import stack_pair_lists
+
+        members = [member(state.pairs, k) for k in range(state.position.shape[0])]
+        pairs = stack_pair_lists(pair_fns, list(state.position), [pair_fns.allocate(
+            x, previous=p, min_capacity=2 * capacity, min_cell_capacity=cells)
+            for x, p in zip(state.position, members)])
+    return replace(state, pairs=pairs)
+
+
+def with_room(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
+              affine: bool = True, reallocations: int = 4):
+    """``state`` with a pair capacity that lasts the whole replayed path (host side)."""
+    fn = jax.jit(lambda s: replay(model, pair_fns, config, system, s, displacement,
+                                  axis=axis, affine=affine)[2].status)
+    for _ in range(reallocations):
+        if not np.any(np.asarray(fn(state)) == st.OVERFLOW):
+            return state
+        state = doubled_room(pair_fns, state)
     raise st.RelaxationError(f"replay still overflows its pair list after {reallocations} "
                              f"reallocations")
 
@@ -295,3 +321,52 @@ def path_events(path: Path, output: ReplayOutput, n: int) -> dict:
     slip_steps = np.diff(np.concatenate([slip[:1], slip])) > 0
     return dict(contact_changes=changes, slip_steps=slip_steps,
                 total_contact_changes=int(changes.sum()), total_slip_steps=int(slip_steps.sum()))
+
+
+def loop_sensitivities(model, pair_fns, config, system, state, rows: dict, p_max: float, *,
+                       direction: dict, cycles=None, axis: int = 0, affine: bool = True):
+    """d A_n and d Phi_n(P_max) along ``direction`` for every member and cycle of a run.
+
+    Replays the recorded paths of all members from the run's start (``system``, ``state``:
+    the stacked ensemble as the run began) under one ``jax.jvp``.
+
+    Args:
+      rows: the run's rows (with ``displacement``).
+      p_max: the run's turning pressure.
+      direction: contact-parameter tangent, e.g. ``{"mu": 1.0}`` for d/d mu.
+      cycles: 0-based cycles to report (default: all in the rows).
+
+    Returns:
+      dict of (members, cycles) numpy arrays: ``area``, ``d_area``, ``phi_max``,
+      ``d_phi_max`` (replayed values and their derivatives), ``contact_changes`` and
+      ``slip_steps`` (events crossed in each cycle), and ``replay_error``: the largest
+      |P_replay - P_run| / p_max of each member (round-off, amplified where the path is
+      unstable).
+    """
+    members = np.unique(np.asarray(rows["member"]))
+    paths = [Path.from_rows(rows, int(k)) for k in members]
+    cycles = (np.unique(np.asarray(rows["cycle"])) if cycles is None
+              else np.asarray(cycles))
+    (_, _, out), (_, _, d_out) = run_replay(
+        model, pair_fns, config, system, state, padded_displacements(paths), axis=axis,
+        affine=affine, tangent=system_tangent(system, **direction))
+    n = state.position.shape[-2]
+    shape = (len(paths), cycles.size)
+    result = {k: np.full(shape, np.nan) for k in (
+        "area", "d_area", "phi_max", "d_phi_max", "contact_changes", "slip_steps")}
+    result["replay_error"] = np.zeros(len(paths))
+    for m, path in enumerate(paths):
+        steps = path.displacement.size
+        o, d = member_output(out, m, steps), member_output(d_out, m, steps)
+        result["replay_error"][m] = float(np.max(np.abs(np.asarray(o.pressure)
+                                                        - path.pressure))) / p_max
+        obs, d_obs = jax.jvp(lambda x: cycle_observables(path, x, cycles, p_max), (o,), (d,))
+        result["area"][m], result["d_area"][m] = np.asarray(obs["area"]), np.asarray(d_obs["area"])
+        result["phi_max"][m] = np.asarray(obs["phi_max"])
+        result["d_phi_max"][m] = np.asarray(d_obs["phi_max"])
+        events = path_events(path, o, n)
+        for c_index, c in enumerate(cycles):
+            sel = path.cycle == c
+            result["contact_changes"][m, c_index] = events["contact_changes"][sel].sum()
+            result["slip_steps"][m, c_index] = events["slip_steps"][sel].sum()
+    return result
