@@ -271,7 +271,9 @@ def plot(data, folder) -> None:
         if not recs:
             continue
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-        cost = np.array([r["wall"] for r in recs])
+        # force evaluations of the slowest member summed over step calls: the cost without
+        # the VM's timing noise (wall times are in the table)
+        cost = np.array([float(r["evaluations"]) for r in recs])
         for ax, (key, name) in zip(axes, metrics):
             err = np.array([max(r[key], 1e-12) for r in recs])
             for r, c, e in zip(recs, cost, err):
@@ -288,7 +290,7 @@ def plot(data, folder) -> None:
             ax.plot(cost[front], err[front], "k--", lw=0.8, label="Pareto front")
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_xlabel("wall time of the cycle [s] (compilation excluded)")
+            ax.set_xlabel("force evaluations per cycle (ensemble, slowest member per step)")
             ax.set_ylabel(name)
             ax.grid(alpha=0.3, which="both")
         for kind, c in colors.items():

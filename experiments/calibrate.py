@@ -14,6 +14,7 @@ LAMMPS loop would (Φ, P columns; the wall path follows from Φ). Both fits star
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -28,6 +29,9 @@ def main(argv) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--train", type=int, default=3)
     ap.add_argument("--loose", action="store_true", help="fit the first cycle instead")
+    ap.add_argument("--lammps", action="store_true",
+                    help="the target is LAMMPS's first cycle of the same packing (damped MD, "
+                         "benchmarks/lammps_cycle.py; needs the lammps extra)")
     ap.add_argument("--mu", type=float, default=0.2, help="hidden mu")
     ap.add_argument("--k-n", type=float, default=1e5, help="hidden k_n'")
     ap.add_argument("--reset-ratio", type=float, default=1.0)
@@ -56,7 +60,7 @@ def main(argv) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cycle = 0 if args.loose else args.train
+    cycle = 0 if (args.loose or args.lammps) else args.train
     config = Config.from_toml("experiments/quick.toml").replace(
         run={"members": 1, "seed": args.seed}, packing={"n": args.n, "phi": 0.75},
         contact={"mu": args.mu, "k_n": args.k_n, "k_t": args.k_n * 2 / 7,
@@ -78,13 +82,31 @@ def main(argv) -> int:
     system0, state0 = (member(t) for t in start[cycle])
     target = target_from_rows(rows, 0, [cycle], p_max,
                               source=f"jaxgran run, mu = {args.mu}, k_n = {args.k_n:g}")
+    if args.lammps:
+        sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+        from lammps_cycle import run_lammps_cycle
+
+        if args.reset_ratio != 1.0:
+            raise SystemExit("LAMMPS's slip rule is reset_ratio = 1: use --reset-ratio 1")
+        lmp = run_lammps_cycle(packings[0], k_n=args.k_n, k_t=args.k_n * 2 / 7, mu=args.mu,
+                               p_max=p_max, strain_step=config.protocol.strain_step)
+        print(f"LAMMPS cycle: {lmp['phi'].size} rows, {lmp['total_md_steps']} MD steps, "
+              f"{lmp['wall_time_s']:.0f} s, A_1 = {lmp['loop_area']:.3e}", flush=True)
+        target = dataclasses.replace(target, phi=np.asarray(lmp["phi"]),
+                                     pressure=np.asarray(lmp["pressure"]),
+                                     source=f"LAMMPS {lmp['lammps_version']} damped MD, "
+                                            f"mu = {args.mu}, k_n = {args.k_n:g}")
     csv = out / "target_loop.csv"
     save_csv(target, csv)
     from_csv = target_from_csv(csv, disk_area=float(np.pi * np.sum(packings[0].radius**2)),
                                lengths=np.asarray(system0.walls.lengths), p_max=p_max)
-    path_error = float(np.max(np.abs(from_csv.displacement - target.displacement)))
-    print(f"target: cycle {cycle + 1}, {target.phi.size} steps; wall path rebuilt from the "
-          f"CSV's phi to {path_error:.1e}", flush=True)
+    if args.lammps:
+        path_error = float("nan")  # LAMMPS's own path: nothing of jaxgran's to compare
+        print(f"target: LAMMPS cycle 1, {target.phi.size} rows", flush=True)
+    else:
+        path_error = float(np.max(np.abs(from_csv.displacement - target.displacement)))
+        print(f"target: cycle {cycle + 1}, {target.phi.size} steps; wall path rebuilt from "
+              f"the CSV's phi to {path_error:.1e}", flush=True)
     fit = LoopFit(model, pair_fns, relaxation, system0, state0, from_csv)
     initial = {"mu": args.initial[0], "k_n": args.initial[1]}
     truth = {"mu": args.mu, "k_n": args.k_n}
@@ -108,6 +130,7 @@ def main(argv) -> int:
                   n=args.n, seed=args.seed, cycle=cycle + 1, hidden=truth, initial=initial,
                   reset_ratio=args.reset_ratio, budget=args.budget,
                   learning_rate=args.learning_rate, csv=str(csv), results=rows_out,
+                  target_source=target.source, path_error=path_error,
                   device=str(jax.devices()[0]), wall_s=time.perf_counter() - t0)
     (out / "calibration.json").write_text(json.dumps(report, indent=1))
     plot(report, out / "calibration.png")

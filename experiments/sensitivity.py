@@ -29,6 +29,8 @@ def main(argv) -> int:
     ap.add_argument("--n", type=int, default=64)
     ap.add_argument("--cycles", type=int, default=8)
     ap.add_argument("--mu", type=float, default=0.1)
+    ap.add_argument("--reset-ratio", type=float, default=0.8,
+                    help="slip reset: the seed's 0.8, or LAMMPS's 1 (continuous sliding)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--h", type=float, nargs="+", default=[1e-3, 1e-4, 1e-5])
     ap.add_argument("--out", default="runs/sensitivity")
@@ -57,7 +59,8 @@ def main(argv) -> int:
     out.mkdir(parents=True, exist_ok=True)
     config = Config.from_toml("experiments/quick.toml").replace(
         run={"members": args.members, "seed": args.seed}, packing={"n": args.n},
-        contact={"mu": args.mu}, protocol={"n_cycles": args.cycles})
+        contact={"mu": args.mu, "reset_ratio": args.reset_ratio},
+        protocol={"n_cycles": args.cycles})
     p_max = config.protocol.p_max
     packings = runner.build_packings(config)
     relaxation = None
@@ -119,6 +122,7 @@ def main(argv) -> int:
     report = dict(
         units="reduced: length = small-disk diameter, mass = disk mass",
         members=args.members, n=args.n, cycles=args.cycles, mu=args.mu, seed=args.seed,
+        reset_ratio=args.reset_ratio,
         p_max=p_max, config=config.to_dict(), device=str(jax.devices()[0]),
         wall_s=dict(run=t_run, jvp=t_jvp, fd_path_per_h=t_fd / len(args.h), rerun=t_rerun),
         area=sens["area"].tolist(), d_area=sens["d_area"].tolist(),
@@ -175,7 +179,8 @@ def plot(report, path) -> None:
     ax.set_yscale("symlog", linthresh=1e-4)
     ax.set_xlabel("cycle n")
     ax.set_ylabel(r"$dA_n/d\mu$ (reduced units)")
-    ax.set_title(f"{report['members']} x {report['n']} disks, mu = {report['mu']}")
+    ax.set_title(f"{report['members']} x {report['n']} disks, mu = {report['mu']}, "
+                 f"reset ratio {report.get('reset_ratio', 0.8)}")
     ax.legend(fontsize=7)
     ax = axes[1]
     ax.plot(n, np.mean(report["slip_steps"], 0), "o-", label="slipping steps per cycle")

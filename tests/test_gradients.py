@@ -75,6 +75,7 @@ def test_implicit_gradient_of_pressure_matches_re_relaxing(relaxed):
         return jg.pressure(forces.stress)
 
     g_params, g_lo = jax.jit(jax.grad(p, argnums=(0, 1)))(system.params, system.walls.lo)
+    polished = jax.jit(lambda sy, s: jg.pressure(equilibrium(model, sy, s, polish=3)[1].stress))
 
     def relaxed_p(lo=None, **values):
         sy = jg.System(dataclasses.replace(system.params, **{
@@ -84,8 +85,7 @@ def test_implicit_gradient_of_pressure_matches_re_relaxing(relaxed):
                                  wall_history=result.state.wall_history)
         again = jg.relax(model, pair_fns, config, sy, start, overlap=0.05)
         assert int(again.forces.num_contacts) == int(result.forces.num_contacts)
-        _, forces = equilibrium(model, sy, again.state, polish=3)
-        return float(jg.pressure(forces.stress))
+        return float(polished(sy, again.state))
 
     lo = np.asarray(system.walls.lo)
     e = np.array([1.0, 0.0])
@@ -123,10 +123,14 @@ def test_implicit_gradient_with_respect_to_the_start(relaxed):
     e = np.zeros(x0.shape)
     e[k, 0] = 1.0
 
-    def anchored(t):
-        _, forces = equilibrium(model, system, result.state, start=x0 + t * e,
+    @jax.jit
+    def anchored_energy(start):
+        _, forces = equilibrium(model, system, result.state, start=start,
                                 reference_start=x0, polish=4)
-        return float(forces.normal_energy + forces.tangential_energy)
+        return forces.normal_energy + forces.tangential_energy
+
+    def anchored(t):
+        return float(anchored_energy(x0 + t * e))
 
     fd = _fd(anchored, 0.0, 1e-5)
     assert _rel(g[k, 0], fd) < 1e-6
