@@ -228,6 +228,7 @@ def test_jvp_through_a_mini_cycle_matches_finite_differences(sticking):
     assert _rel(d_area, fd_area) < 1e-6
 
 
+@pytest.mark.slow  # a minute or more on 2 cores: run with -m slow
 def test_replay_reproduces_a_recorded_training_cycle():
     """The recorded displacements replayed as one scan give the run's pressures again, and
     jvp through the whole cycle gives finite derivatives with their events counted."""
@@ -307,6 +308,7 @@ def test_grad_through_checkpointed_dynamics_matches_finite_differences(sticking)
     assert _rel(g_v[3, 0], fd_v) < 1e-4  # a small-velocity derivative: FD round-off limits
 
 
+@pytest.mark.slow  # a minute or more on 2 cores: run with -m slow
 def test_checkpointed_dynamics_memory_grows_as_the_square_root(sticking):
     model, pair_fns, config, system, state = sticking
     dt = 0.2 * jg.critical_time_step(model, system.params, system.particles, 0.05)
