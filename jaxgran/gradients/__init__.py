@@ -3,6 +3,9 @@
 * :mod:`~jaxgran.gradients.forward`: ``jax.jvp`` / ``jax.jacfwd`` through relaxations,
   quasi-static steps, legs and whole cycles (a recorded path replayed as one pure
   function); the FIRE iterations and the tangential history are differentiated.
+* :mod:`~jaxgran.gradients.quasistatic`: forward sensitivities of a path's relaxed states
+  by one linear solve per step (the incremental quasi-static tangent: sticking contacts
+  elastic, sliding ones at their Coulomb limit), instead of differentiating FIRE.
 * :mod:`~jaxgran.gradients.implicit`: reverse mode at a relaxed state, by implicit
   differentiation of the force balance (``custom_vjp``, matrix-free GMRES adjoint).
 * :mod:`~jaxgran.gradients.dynamics`: reverse mode through a fixed number of Verlet
@@ -28,8 +31,18 @@ from jaxgran.gradients.forward import (
     with_params,
 )
 from jaxgran.gradients.implicit import Adjoint, equilibrium, newton_polish, solve_adjoint
+from jaxgran.gradients.quasistatic import (
+    StepAnchors,
+    Tangent,
+    TangentOutput,
+    anchored_path,
+    loop_tangents,
+    quasi_static_tangent,
+    record_anchors,
+)
 
-__all__ = ["PARAMETERS", "Adjoint", "Path", "ReplayOutput", "cycle_observables",
-           "loop_sensitivities", "member_output", "padded_displacements",
-           "equilibrium", "newton_polish", "path_events", "replay", "run_replay",
-           "solve_adjoint", "system_tangent", "with_params"]
+__all__ = ["PARAMETERS", "Adjoint", "Path", "ReplayOutput", "StepAnchors", "Tangent",
+           "TangentOutput", "anchored_path", "cycle_observables", "loop_sensitivities",
+           "loop_tangents", "member_output", "padded_displacements", "equilibrium",
+           "newton_polish", "path_events", "quasi_static_tangent", "record_anchors", "replay",
+           "run_replay", "solve_adjoint", "system_tangent", "with_params"]

@@ -103,7 +103,7 @@ class Path:
 
 
 def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
-           affine: bool = True):
+           affine: bool = True, keep_states: bool = False):
     """Quasi-static steps with the given wall displacements, as one pure function.
 
     Args:
@@ -114,10 +114,12 @@ def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 
       displacement: (S,) or (S, B) wall displacements (0: relax in place, which a relaxed
         state does in zero iterations: pad the shorter paths of an ensemble with 0).
       axis, affine: the protocol's compression axis and affine pre-displacement.
+      keep_states: also return every relaxed state and its walls (for
+        :mod:`~jaxgran.gradients.quasistatic`).
 
     Returns:
       ``(system, state, ReplayOutput)`` after the last step (outputs (S, ...) or
-      (S, B, ...)). Check ``output.status`` (:func:`run_replay` does): a step that
+      (S, B, ...)); with ``keep_states`` the output is ``(ReplayOutput, (states, walls))``. Check ``output.status`` (:func:`run_replay` does): a step that
       overflowed its pair list is invalid.
     """
     batched = state.position.ndim == 3
@@ -127,7 +129,10 @@ def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 
     def body(carry, d):
         sy, s = carry
         sy, result = step(model, pair_fns, config, sy, s, d, axis=axis, affine=affine)
-        return (sy, result.state), observe(sy, result)
+        out = observe(sy, result)
+        if keep_states:
+            out = (out, (result.state, sy.walls))
+        return (sy, result.state), out
 
     (system, state), out = jax.lax.scan(body, (system, state), jnp.asarray(displacement))
     return system, state, out
@@ -173,13 +178,15 @@ def member_output(output: ReplayOutput, k: int, steps: int | None = None) -> Rep
 
 
 def run_replay(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
-               affine: bool = True, tangent=None, reallocations: int = 4):
+               affine: bool = True, tangent=None, reallocations: int = 4,
+               keep_states: bool = False):
     """:func:`replay` on the host: regrow the pair list on overflow, raise on NaN.
 
     Args:
       tangent: optional ``d_system`` (a pytree like ``system``, e.g. from
         :func:`system_tangent`); then the replay runs under ``jax.jvp`` with the state's
         tangent zero, and the tangents of the outputs are returned too.
+      keep_states: as for :func:`replay` (not with ``tangent``).
 
     Returns:
       ``(system, state, output)``, or with ``tangent``
@@ -187,13 +194,15 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
     """
     for _ in range(reallocations):
         fn = jax.jit(lambda sy, s=state: replay(model, pair_fns, config, sy, s, displacement,
-                                                axis=axis, affine=affine))
+                                                axis=axis, affine=affine,
+                                                keep_states=keep_states))
         if tangent is None:
             primal = result = fn(system)
         else:
             primal, d = jax.jvp(fn, (system,), (tangent,))
             result = (primal, d)
-        codes = np.asarray(primal[2].status)
+        observed = primal[2][0] if keep_states else primal[2]
+        codes = np.asarray(observed.status)
         if np.any(codes == st.NON_FINITE):
             k = int(np.flatnonzero(codes == st.NON_FINITE)[0])
             raise st.NonFiniteError(f"replayed step {k} produced a non-finite state: "

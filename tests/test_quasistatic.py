@@ -1,0 +1,134 @@
+"""The quasi-static tangent (one linear solve per relaxed step) against central differences
+of the map it differentiates, against an exact scaling law, and against jvp through FIRE
+where nothing slips. float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran.gradients import quasistatic as qs
+from jaxgran.gradients import run_replay, system_tangent, with_params
+
+from conftest import make_scene
+
+TIGHT = jg.Tolerance(force_tolerance=1e-10, kinetic_tolerance=1e-20)
+
+
+def _path(mu):
+    """30 relaxed disks at Phi = 0.87 (reset ratio 1), three compression and three
+    decompression steps of strain 2e-4, replayed with their states kept."""
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=mu,
+                               reset_ratio=1.0)
+    model, pair_fns, system, state = make_scene(30, phi=0.87, seed=5, params=params)
+    bound = jg.critical_time_step(model, system.params, system.particles, 0.05)
+    config = jg.FireConfig(dt_start=0.05 * bound, dt_max=0.3 * bound, tolerance=TIGHT)
+    state = jg.relax(model, pair_fns, config, system, state, overlap=0.05).state
+    d = 2e-4 * float(system.walls.lengths[0])
+    displacement = np.array([d, d, d, -d, -d, -d])
+    out, anchors, start = qs.record_anchors(model, pair_fns, config, system, state,
+                                            displacement)
+    assert np.all(np.asarray(out.status) == jg.status.CONVERGED)
+    return model, pair_fns, config, system, state, displacement, out, anchors, start
+
+
+_COMPILED = {}
+
+
+def _compiled(model, system, start, anchors, kind):
+    """One jit per path and kind, shared by the tests (compiling dominates their cost)."""
+    key = (id(anchors), kind)
+    if key not in _COMPILED:
+        if kind == "tangent":
+            fn = lambda dp: qs.quasi_static_tangent(model, system, start, anchors, dp)  # noqa
+        else:
+            fn = lambda p: qs.anchored_path(model, system, start, anchors, p)  # noqa: E731
+        _COMPILED[key] = (anchors, jax.jit(fn))
+    return _COMPILED[key][1]
+
+
+@pytest.fixture(scope="module")
+def sliding_path():
+    return _path(0.1)
+
+
+@pytest.fixture(scope="module")
+def sticking_path():
+    return _path(10.0)
+
+
+def _tangent(model, system, start, anchors, **direction):
+    d_params = system_tangent(system, **direction).params
+    return _compiled(model, system, start, anchors, "tangent")(d_params)
+
+
+def _anchored_fd(model, system, start, anchors, name, h):
+    fn = _compiled(model, system, start, anchors, "anchored")
+
+    def pressure(step):
+        params = with_params(system, **{
+            name: getattr(system.params, name) + step}).params
+        p, worst = fn(params)
+        assert float(jnp.max(worst)) < 1e-8  # Newton converged
+        return np.asarray(p)
+
+    return (pressure(h) - pressure(-h)) / (2 * h)
+
+
+@pytest.mark.parametrize("name,relative_h", [("mu", 1e-6), ("k_t", 1e-6)])
+def test_tangent_matches_central_differences_of_the_anchored_map(sliding_path, name,
+                                                                 relative_h):
+    """With contacts held sliding at their Coulomb limit, dP_k/dtheta at every step agrees
+    with central differences of the Newton-solved anchored map to 1e-6."""
+    model, _, _, system, _, _, _, anchors, start = sliding_path
+    out = _tangent(model, system, start, anchors, **{name: 1.0})
+    assert int(np.min(np.asarray(out.sliding))) > 0  # the sliding branch is exercised
+    assert float(np.max(np.asarray(out.residual))) < 1e-8
+    h = relative_h * float(getattr(system.params, name))
+    fd = _anchored_fd(model, system, start, anchors, name, h)
+    err = np.max(np.abs(np.asarray(out.pressure) - fd)) / np.max(np.abs(fd))
+    assert err < 1e-6
+
+
+def test_tangent_along_the_stiffness_scale_is_the_pressure(sliding_path):
+    """Scaling k_n' and k_t' together scales every force (sliding ones too, mu F_n) and
+    moves no disk: dP along (k_n', k_t') is P itself."""
+    model, _, _, system, _, _, out, anchors, start = sliding_path
+    tangent = _tangent(model, system, start, anchors, k_n=float(system.params.k_n),
+                       k_t=float(system.params.k_t))
+    np.testing.assert_allclose(np.asarray(tangent.pressure), np.asarray(out.pressure),
+                               rtol=1e-4)
+    assert float(np.max(np.abs(np.asarray(tangent.displacement)))) < 1e-6 * float(
+        np.max(np.abs(np.asarray(anchors.position))))
+
+
+def test_tangent_agrees_with_jvp_through_fire_where_nothing_slips(sticking_path):
+    """Where every contact sticks, the tangent and the jvp through the FIRE iterations
+    differ only by how the history is integrated over a step (a relative 8e-5 here, at
+    a strain step of 2e-4)."""
+    model, pair_fns, config, system, state, displacement, _, anchors, start = sticking_path
+    tangent = _tangent(model, system, start, anchors, k_t=1.0)
+    assert int(np.max(np.asarray(tangent.sliding))) == 0
+    _, (_, _, d_out) = run_replay(model, pair_fns, config, system, state, displacement,
+                                  tangent=system_tangent(system, k_t=1.0))
+    fire = np.asarray(d_out.pressure)
+    err = np.max(np.abs(np.asarray(tangent.pressure) - fire)) / np.max(np.abs(fire))
+    assert err < 1e-3
+
+
+def test_sticking_setting_ignores_the_coulomb_limit(sliding_path):
+    """``Tangent(sliding=False)`` holds no contact sliding: no mu dependence is left."""
+    model, _, _, system, _, _, _, anchors, start = sliding_path
+    d_params = system_tangent(system, mu=1.0).params
+    out = jax.jit(lambda a: qs.quasi_static_tangent(
+        model, system, start, a, d_params, settings=qs.Tangent(sliding=False)))(anchors)
+    assert int(np.max(np.asarray(out.sliding))) == 0
+    assert float(np.max(np.abs(np.asarray(out.pressure)))) == 0.0
+
+
+def test_bad_tangent_settings_are_refused():
+    with pytest.raises(ValueError, match="solver"):
+        qs.Tangent(solver="cg")
+    with pytest.raises(ValueError, match="slide_tolerance"):
+        qs.Tangent(slide_tolerance=1.0)
