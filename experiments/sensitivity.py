@@ -93,6 +93,7 @@ def main(argv) -> int:
           f"residual {tangents['solve_residual'].max():.1e}", flush=True)
     if args.reuse:
         old = json.loads(pathlib.Path(args.reuse).read_text())
+        old.setdefault("reset_ratio", 0.8)  # files written before --reset-ratio existed
         for key in ("members", "n", "cycles", "mu", "seed", "reset_ratio"):
             if old[key] != getattr(args, key):
                 raise SystemExit(f"--reuse {args.reuse}: its {key} is {old[key]}, this run's "

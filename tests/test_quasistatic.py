@@ -132,3 +132,15 @@ def test_bad_tangent_settings_are_refused():
         qs.Tangent(solver="cg")
     with pytest.raises(ValueError, match="slide_tolerance"):
         qs.Tangent(slide_tolerance=1.0)
+
+
+def test_reset_ratio_below_one_holds_no_contact_sliding(sliding_path):
+    """Under the seed's reset ratio 0.8 a contact at its limit slips by a jump: the
+    tangent holds it sticking (the same anchors hold 1–6 sliding with reset ratio 1)."""
+    model, _, _, system, _, _, _, anchors, start = sliding_path
+    seed_rule = with_params(system, reset_ratio=jnp.asarray(0.8))
+    d_params = system_tangent(seed_rule, k_t=1.0).params
+    out = jax.jit(lambda a: qs.quasi_static_tangent(model, seed_rule, start, a, d_params))(
+        anchors)
+    assert int(np.max(np.asarray(out.sliding))) == 0
+    assert np.all(np.isfinite(np.asarray(out.pressure)))

@@ -37,10 +37,11 @@ its central differences). The FIRE path differs from that map in one place: FIRE
 integrates the history along its relaxation trajectory, the map in one increment per
 step, a difference of the order of the strain step relative to the history increment.
 The slip rule matters for what "sliding" means: with ``reset_ratio = 1`` (LAMMPS) a
-sliding contact stays at its Coulomb limit and the branch is well defined; with the seed's
-0.8, a slip drops the force to 0.8 mu F_n, no contact ends a relaxation at its limit and
-the tangent treats every contact as sticking (the slips themselves are jumps with no
-derivative).
+sliding contact stays at its Coulomb limit and the branch is well defined. With the
+seed's 0.8 a slip drops the force to 0.8 mu F_n, a jump: contacts that end a relaxation
+at their limit (about 25 of 150 in a 64-disk packing) are about to jump, and the tangent
+holds every contact sticking. It does not see the resets inside the relaxations either,
+which is where mu acts under that rule, so d/d mu is then (nearly) zero by construction.
 """
 
 from __future__ import annotations
@@ -145,8 +146,8 @@ def anchors_from_states(states, walls, start_walls, *, axis: int = 0,
 
 def sliding_sets(model, params, particles, walls, position, idx, pair_history, wall_history,
                  slide_tolerance):
-    """(C,), (N, 4) masks of the contacts at their Coulomb limit in a relaxed state
-    (``slide_tolerance`` None: none)."""
+    """(C,), (N, 4) masks of the contacts held sliding at a relaxed state: those at their
+    Coulomb limit, with ``reset_ratio = 1`` only (``slide_tolerance`` None: none)."""
     if slide_tolerance is None or not model.friction:
         return jnp.zeros(idx.shape[1], bool), jnp.zeros(position.shape[:1] + (4,), bool)
     zeros = jnp.zeros_like(position)
@@ -155,13 +156,16 @@ def sliding_sets(model, params, particles, walls, position, idx, pair_history, w
                           pair_history, 0.0)
     _, wl = wall_contacts(model, params, particles, walls, position, zeros, spin,
                           wall_history, 0.0)
+    # Only LAMMPS's rule (reset_ratio 1) slides continuously at the limit; under a reset
+    # ratio below 1 a contact at its limit slips by a jump, so it is held sticking.
+    continuous = params.reset_ratio >= 1.0
     limit = lambda law, mu: (jnp.abs(law.tangential_force)  # noqa: E731
                              >= (1 - slide_tolerance) * mu * law.normal_force) & (
-                                 law.normal_force > 0)
+                                 law.normal_force > 0) & continuous
     return limit(pl, params.mu), limit(wl, params.mu_wall)
 
 
-_NO_CAP = 1e100  # a friction coefficient no contact reaches (``Tangent(sliding=False)``)
+_NO_CAP = 1e100  # the friction coefficient of a contact held sticking: no cap acts
 
 
 def _pinned(history, sliding):
@@ -174,10 +178,14 @@ def _pinned(history, sliding):
 def step_forces(model, params, particles, walls, anchor_position, idx, pair_history,
                 wall_history, pair_sliding, wall_sliding, u, eta_pair, eta_wall, shift):
     """Forces at the anchor displaced by ``u`` (N, 3), histories ``anchor + eta`` advanced by
-    the elastic displacement of ``u - shift`` (sticking), sliding contacts at the limit."""
+    the elastic displacement of ``u - shift`` (sticking, no Coulomb cap), sliding contacts
+    at the limit ``reset_ratio mu F_n``."""
     walls = replace(walls, velocity_lo=jnp.zeros_like(walls.velocity_lo),
                     velocity_hi=jnp.zeros_like(walls.velocity_hi))
     move = u - shift
+    # the sets are held: a sticking contact never meets the cap, a sliding one always does
+    params = replace(params, mu=jnp.where(pair_sliding, params.mu, _NO_CAP),
+                     mu_wall=jnp.where(wall_sliding, params.mu_wall, _NO_CAP))
     return compute_forces(model, static_params(params), particles, walls,
                           anchor_position + u[:, :2], move[:, :2],
                           move[:, 2] / particles.radius, idx,
@@ -237,9 +245,6 @@ def _step_map(model, particles, a: StepAnchors, base_params, params, carry,
     shift = _shift_of(u_prev, a.scale, axis)
 
     def forces(u, p, e, ew, sh):
-        if not settings.sliding:  # no Coulomb cap at all: every contact sticks
-            p = replace(p, mu=jnp.full_like(p.mu, _NO_CAP),
-                        mu_wall=jnp.full_like(p.mu_wall, _NO_CAP))
         return step_forces(model, p, particles, a.walls, a.position, a.idx, a.pair_history,
                            a.wall_history, pair_sliding, wall_sliding, u, e, ew, sh)
 
@@ -247,13 +252,19 @@ def _step_map(model, particles, a: StepAnchors, base_params, params, carry,
     anchor = forces(zero, base_params, 0 * eta_in, 0 * eta_wall_prev, 0 * shift)
     eps = settings.regularization * _scale(model, base_params, anchor.max_overlap)
     u = zero
+    g = _balance(forces(u, params, eta_in, eta_wall_prev, shift), particles.radius)
     for _ in range(newton):
-        g = _balance(forces(u, params, eta_in, eta_wall_prev, shift), particles.radius)
         matvec = lambda w, u=u: (jax.jvp(  # noqa: E731
             lambda v: _balance(forces(v, params, eta_in, eta_wall_prev, shift),
                                particles.radius), (u,), (w,))[1] + eps * w)
         du, _ = _solve(matvec, -g, n, settings, dtype)
-        u = u + du
+        g_new = _balance(forces(u + du, params, eta_in, eta_wall_prev, shift),
+                         particles.radius)
+        # a step is kept only if it lowers the largest residual (a near-singular K at a
+        # marginal state can send Newton far off)
+        better = jnp.max(jnp.abs(g_new)) < jnp.max(jnp.abs(g))
+        u = jnp.where(better, u + du, u)
+        g = jnp.where(better, g_new, g)
     f = forces(u, params, eta_in, eta_wall_prev, shift)
     pieces = dict(forces=forces, inputs=(params, eta_in, eta_wall_prev, shift), eps=eps,
                   anchor=anchor, sliding=jnp.sum(pair_sliding) + jnp.sum(wall_sliding))
@@ -404,12 +415,12 @@ def _with_capacity(pair_fns, state, capacity):
 
 def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: float, *,
                   direction: dict, cycles=None, axis: int = 0, affine: bool = True,
-                  settings: Tangent = Tangent()):
+                  newton: int = 2, settings: Tangent = Tangent()):
     """d A_n and d Phi_n(P_max) by the quasi-static tangent, every member and cycle of a run.
 
     The counterpart of :func:`~jaxgran.gradients.forward.loop_sensitivities` (same
     arguments and result keys), with the FIRE dynamics replaced by one linear solve per
-    step. Extra keys: ``sliding`` (mean contacts held sliding per step, per cycle) and
+    step (``newton``: as for :func:`quasi_static_tangent`). Extra keys: ``sliding`` (mean contacts held sliding per step, per cycle) and
     ``solve_residual`` (the largest relative residual of any step's solve, per member).
     """
     from jaxgran.gradients.forward import (
@@ -431,7 +442,7 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
     d_params = system_tangent(system, **direction).params
     tangent = jax.jit(jax.vmap(
         lambda sy, s, a, dp: quasi_static_tangent(model, sy, s, a, dp, axis=axis,
-                                                  settings=settings),
+                                                  newton=newton, settings=settings),
         in_axes=(0, 0, 1, 0), out_axes=1))
     d_out = tangent(system, start, anchors, d_params)
     n = state.position.shape[-2]
