@@ -211,7 +211,7 @@ def plot(report, path) -> None:
         t = np.asarray(report["tangent"]["d_area"])
         ax.errorbar(n * 1.03, t.mean(0), t.std(0) / np.sqrt(t.shape[0]), fmt="D-",
                     color="C3", ms=4, label="quasi-static tangent (mean ± s.e.)")
-    for (h, fd), marker in zip(report["fd_path"].items(), "sdv^"):
+    for (h, fd), marker in zip(report["fd_path"].items(), "sdv^p<>"):
         ax.plot(n, np.nanmean(np.asarray(fd["d_area"]), 0), marker, ms=4, mfc="none",
                 label=f"FD, path held, h = {float(h):g}")
     ax.plot(n, np.nanmean(np.asarray(report["fd_rerun"]["d_area"]), 0), "x", color="k",
