@@ -2,6 +2,8 @@
 of the map it differentiates, against an exact scaling law, and against jvp through FIRE
 where nothing slips. float64."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -144,3 +146,29 @@ def test_reset_ratio_below_one_holds_no_contact_sliding(sliding_path):
         anchors)
     assert int(np.max(np.asarray(out.sliding))) == 0
     assert np.all(np.isfinite(np.asarray(out.pressure)))
+
+
+def test_loop_tangents_of_a_run_are_the_tangent_of_its_loop(sliding_path):
+    """``loop_tangents`` on a one-member run's rows gives the loop area's derivative that
+    the per-step tangent implies, with the events and the sliding contacts reported."""
+    from jaxgran.gradients import Path, cycle_observables
+
+    model, pair_fns, config, system, state, displacement, out, anchors, start = sliding_path
+    steps = displacement.size
+    rows = dict(member=np.zeros(steps, int), cycle=np.zeros(steps, int),
+                leg=np.array([0, 0, 0, 1, 1, 1]), landed=np.array([0, 0, 1, 0, 0, 0], bool),
+                pressure=np.asarray(out.pressure), phi=np.asarray(out.phi),
+                displacement=displacement)
+    p_max = float(np.max(np.asarray(out.pressure)))
+    stack = lambda tree: jax.tree_util.tree_map(lambda a: a[None], tree)  # noqa: E731
+    result = qs.loop_tangents(model, pair_fns, config, stack(system), stack(state), rows,
+                              p_max, direction={"mu": 1.0})
+    tangent = _tangent(model, system, start, anchors, mu=1.0)
+    path = Path.from_rows(rows)
+    _, d_obs = jax.jvp(lambda p: cycle_observables(path, dataclasses.replace(out, pressure=p),
+                                                   [0], p_max), (out.pressure,),
+                       (tangent.pressure,))
+    np.testing.assert_allclose(result["d_area"][0, 0], float(d_obs["area"][0]), rtol=1e-9)
+    assert result["replay_error"][0] < 1e-12
+    assert result["sliding"][0, 0] > 0 and result["solve_residual"][0] < 1e-8
+    assert np.isfinite(result["largest_du"][0, 0]) and result["largest_du"][0, 0] > 0

@@ -420,8 +420,11 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
 
     The counterpart of :func:`~jaxgran.gradients.forward.loop_sensitivities` (same
     arguments and result keys), with the FIRE dynamics replaced by one linear solve per
-    step (``newton``: as for :func:`quasi_static_tangent`). Extra keys: ``sliding`` (mean contacts held sliding per step, per cycle) and
-    ``solve_residual`` (the largest relative residual of any step's solve, per member).
+    step (``newton``: as for :func:`quasi_static_tangent`). Extra keys: ``sliding`` (mean
+    contacts held sliding per step, per cycle), ``largest_du`` (the largest |du| over the
+    cycle's steps: a value far above the other cycles' marks a nearly unstable step, where
+    the tangent explodes) and ``solve_residual`` (the largest relative residual of any
+    step's solve, per member).
     """
     from jaxgran.gradients.forward import (
         Path,
@@ -449,6 +452,7 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
     shape = (len(paths), cycles.size)
     result = {k: np.full(shape, np.nan) for k in (
         "area", "d_area", "phi_max", "d_phi_max", "contact_changes", "slip_steps", "sliding")}
+    result["largest_du"] = np.full(shape, np.nan)
     result["replay_error"] = np.zeros(len(paths))
     result["solve_residual"] = np.zeros(len(paths))
     for m, path in enumerate(paths):
@@ -466,8 +470,10 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
         result["d_phi_max"][m] = np.asarray(d_obs["phi_max"])
         events = path_events(path, o, n)
         sliding = np.asarray(d.sliding)
+        du = np.max(np.abs(np.asarray(d.displacement)), axis=(1, 2))
         for c_index, c in enumerate(cycles):
             sel = path.cycle == c
+            result["largest_du"][m, c_index] = du[sel].max()
             result["contact_changes"][m, c_index] = events["contact_changes"][sel].sum()
             result["slip_steps"][m, c_index] = events["slip_steps"][sel].sum()
             result["sliding"][m, c_index] = sliding[sel].mean()
