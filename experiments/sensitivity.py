@@ -159,6 +159,7 @@ def main(argv) -> int:
         tangent=dict(d_area=tangents["d_area"].tolist(),
                      d_phi_max=tangents["d_phi_max"].tolist(),
                      sliding=tangents["sliding"].tolist(),
+                     largest_du=tangents["largest_du"].tolist(),
                      solve_residual=tangents["solve_residual"].tolist()),
         area=sens["area"].tolist(), d_area=sens["d_area"].tolist(),
         phi_max=sens["phi_max"].tolist(), d_phi_max=sens["d_phi_max"].tolist(),

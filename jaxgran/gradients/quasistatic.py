@@ -147,7 +147,8 @@ def anchors_from_states(states, walls, start_walls, *, axis: int = 0,
 def sliding_sets(model, params, particles, walls, position, idx, pair_history, wall_history,
                  slide_tolerance):
     """(C,), (N, 4) masks of the contacts held sliding at a relaxed state: those at their
-    Coulomb limit, with ``reset_ratio = 1`` only (``slide_tolerance`` None: none)."""
+    Coulomb limit, with ``reset_ratio = 1`` only (``slide_tolerance`` None: none), except
+    the contacts of a disk whose every contact is at its limit."""
     if slide_tolerance is None or not model.friction:
         return jnp.zeros(idx.shape[1], bool), jnp.zeros(position.shape[:1] + (4,), bool)
     zeros = jnp.zeros_like(position)
@@ -162,7 +163,21 @@ def sliding_sets(model, params, particles, walls, position, idx, pair_history, w
     limit = lambda law, mu: (jnp.abs(law.tangential_force)  # noqa: E731
                              >= (1 - slide_tolerance) * mu * law.normal_force) & (
                                  law.normal_force > 0) & continuous
-    return limit(pl, params.mu), limit(wl, params.mu_wall)
+    pair_sliding, wall_sliding = limit(pl, params.mu), limit(wl, params.mu_wall)
+    # A disk whose every contact slides has no rotational stiffness: its spin is a zero
+    # mode of K that a change of mu loads (the torques mu F_n arm cannot balance), and the
+    # tangent would blow up through it. Such a disk's contacts are held sticking.
+    n = position.shape[0]
+    valid = idx[0] < n
+    ends = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
+    count = lambda pair, wall: (jax.ops.segment_sum(  # noqa: E731
+        jnp.concatenate([pair, pair]).astype(jnp.int32), ends, num_segments=n + 1)[:n]
+        + jnp.sum(wall, axis=1))
+    touching = count(pl.normal_force > 0, wl.normal_force > 0)
+    all_sliding = (touching > 0) & (count(pair_sliding, wall_sliding) == touching)
+    free = jnp.concatenate([all_sliding, jnp.zeros(1, bool)])
+    pair_free = free[jnp.where(valid, idx[0], n)] | free[jnp.where(valid, idx[1], n)]
+    return pair_sliding & ~pair_free, wall_sliding & ~all_sliding[:, None]
 
 
 _NO_CAP = 1e100  # the friction coefficient of a contact held sticking: no cap acts
