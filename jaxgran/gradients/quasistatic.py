@@ -23,6 +23,8 @@ step. A perturbation (u_k: displacements, eta_k: histories) then obeys
 * a contact *sliding* at the relaxed state (its tangential force within ``slide_tolerance``
   of mu F_n) keeps sliding: its history follows the Coulomb limit
   ``reset_ratio mu F_n / (k_t' a)``, whatever its history perturbation was.
+  Exception: a disk whose every contact is at its limit keeps them sticking (its spin
+  would be a zero mode of K that a change of mu loads).
 
 K_k is the stiffness at the relaxed state with these contact states (the rhs and K
 from ``jax.jvp`` / ``jax.jacfwd`` of the force evaluation; dashpots do no work at
