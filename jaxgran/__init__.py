@@ -18,8 +18,9 @@ Layout (one responsibility per module):
   protocol/  cyclic uniaxial training: quasi-static step, ensemble driver, observables
   config     the TOML run configuration; runner: run(config); results: the results file
   analysis/  power-law fits (optax) with a bootstrap; plots: the seed's figures
-  gradients/ forward mode through replayed cycles, implicit adjoint at equilibrium,
-             checkpointed dynamics; calibration: parameters from a target loop
+  gradients/ forward mode through replayed cycles, the quasi-static tangent, implicit
+             adjoint at equilibrium, checkpointed dynamics; calibration: parameters
+             from a target loop
 
 The training workflow: ``run(Config.from_toml(path), out)``, then ``analyze(results)`` and
 ``plot(results, folder)`` (also the ``jaxgran`` command).
