@@ -148,6 +148,7 @@ def test_reset_ratio_below_one_holds_no_contact_sliding(sliding_path):
     assert np.all(np.isfinite(np.asarray(out.pressure)))
 
 
+@pytest.mark.slow  # about 45 s on 2 cores (its own compile): run with -m slow
 def test_loop_tangents_of_a_run_are_the_tangent_of_its_loop(sliding_path):
     """``loop_tangents`` on a one-member run's rows gives the loop area's derivative that
     the per-step tangent implies, with the events and the sliding contacts reported."""
