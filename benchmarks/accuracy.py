@@ -91,13 +91,13 @@ def run_one(config, packings, saved=None, first_cycle: int = 0, initial_length=N
 
     import jax.numpy as jnp
 
-    from jaxgran import runner
+    from jaxgran import build as jgbuild
     from jaxgran.protocol import run_cycles
-    from jaxgran.protocol.ensemble import prepare_ensemble
+    from jaxgran.protocol.ensemble import prepare_ensemble, restore_state
 
-    model, params = runner.build_model(config)
-    protocol = runner.build_protocol(config.replace(protocol={"n_cycles": first_cycle + 1}))
-    relaxation, _ = runner.build_relaxation(config, model, params, packings)
+    model, params = jgbuild.build_model(config)
+    protocol = jgbuild.build_protocol(config.replace(protocol={"n_cycles": first_cycle + 1}))
+    relaxation, _ = jgbuild.build_relaxation(config, model, params, packings)
     dtype = jnp.float64 if config.run.precision == "float64" else jnp.float32
     if perturb:
         kick = np.random.default_rng(12345)
@@ -110,13 +110,15 @@ def run_one(config, packings, saved=None, first_cycle: int = 0, initial_length=N
     pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=dtype,
                                                skin=config.run.skin)
     if saved is not None:
-        system, state = runner.restore(model, pair_fns, system, state, saved)
+        system, state = restore_state(model, pair_fns, system, state, saved)
     marks = []
     calls = []
 
     def progress(info):
         marks.append(time.perf_counter())
-        calls.append(int(np.max(info["iterations"])))
+        # the in-flight loop runs until its busiest member is done: its iterations are the
+        # ensemble's cost
+        calls.append(int(np.max(info["evaluations"])))
 
     t0 = time.perf_counter()
     with warnings.catch_warnings():
@@ -129,7 +131,7 @@ def run_one(config, packings, saved=None, first_cycle: int = 0, initial_length=N
     first = marks[0] if marks else t1
     return dict(rows=rows, system=system, state=state, wall=t1 - first, wall_total=t1 - t0,
                 first_call=first - t0, step_calls=len(marks),
-                evaluations=int(np.sum(calls[1:])))
+                evaluations=int(calls[-1]) if calls else 0)
 
 
 def loops(rows, cycle: int, p_max: float) -> list[dict]:
@@ -186,14 +188,14 @@ def measure(args) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxgran import runner
+    from jaxgran import build as jgbuild
     from jaxgran.config import Config
 
     base = Config.from_toml("experiments/quick.toml").replace(
         run={"members": args.members, "seed": args.seed}, packing={"n": args.n},
         contact={"mu": args.mu}, output={"snapshots": False, "figures": False})
     p_max = base.protocol.p_max
-    packings = runner.build_packings(base)
+    packings = jgbuild.build_packings(base)
     length0 = [float(p.hi[0] - p.lo[0]) for p in packings]
     print(f"{args.members} x {args.n} disks, mu = {args.mu}, P_max = {p_max}; training "
           f"{args.train} default cycles for the trained start ...", flush=True)
@@ -202,15 +204,15 @@ def measure(args) -> dict:
     if args.train:
         cfg = config_for(base, DEFAULT)
         from jaxgran.protocol import run_cycles
-        from jaxgran.protocol.ensemble import prepare_ensemble
+        from jaxgran.protocol.ensemble import prepare_ensemble, state_arrays
 
-        model, params = runner.build_model(cfg)
-        protocol = runner.build_protocol(cfg.replace(protocol={"n_cycles": args.train}))
-        relaxation, _ = runner.build_relaxation(cfg, model, params, packings)
+        model, params = jgbuild.build_model(cfg)
+        protocol = jgbuild.build_protocol(cfg.replace(protocol={"n_cycles": args.train}))
+        relaxation, _ = jgbuild.build_relaxation(cfg, model, params, packings)
         pair_fns, system, state = prepare_ensemble(model, params, packings)
         system, state, _ = run_cycles(model, pair_fns, relaxation, protocol, system, state,
                                       overlap=cfg.relax.overlap)
-        saved = runner.checkpoint(system, state)  # restored into the starting packings
+        saved = state_arrays(system, state)  # restored into the starting packings
     print(f"  trained in {time.perf_counter() - t:.0f} s", flush=True)
     records = []
     starts = [("loose", packings, None, 0)]
@@ -271,7 +273,7 @@ def plot(data, folder) -> None:
         if not recs:
             continue
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-        # force evaluations of the slowest member summed over step calls: the cost without
+        # iterations of the in-flight loop (the busiest member's evaluations): the cost without
         # the VM's timing noise (wall times are in the table)
         cost = np.array([float(r["evaluations"]) for r in recs])
         for ax, (key, name) in zip(axes, metrics):
@@ -290,7 +292,7 @@ def plot(data, folder) -> None:
             ax.plot(cost[front], err[front], "k--", lw=0.8, label="Pareto front")
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_xlabel("force evaluations per cycle (ensemble, slowest member per step)")
+            ax.set_xlabel("force evaluations per cycle (iterations of the in-flight ensemble loop)")
             ax.set_ylabel(name)
             ax.grid(alpha=0.3, which="both")
         for kind, c in colors.items():

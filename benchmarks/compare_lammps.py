@@ -241,7 +241,7 @@ def throughput(args):
 def cycle(args):
     from lammps_cycle import run_lammps_cycles
 
-    from jaxgran.runner import build_packings
+    from jaxgran.build import build_packings
 
     config = jg.Config.from_dict(dict(
         run=dict(name="compare_lammps", members=args.members, seed=0, devices=args.devices),

@@ -104,7 +104,7 @@ Relaxation and the equilibrium criterion
 After a wall move: ``run 0 post no`` (setup: forces at the current state), check; then
 chunks ``run <check_every> pre no post no`` (one continuous Verlet trajectory), checking
 after each, until converged or ``max_md_steps`` MD steps. The criterion is jaxgran's in
-absolute form (``jaxgran.runner.build_relaxation``'s ``absolute_force`` and
+absolute form (``jaxgran.jgbuild.build_relaxation``'s ``absolute_force`` and
 ``energy_floor``):
 
 * ``max_i max(|F_i|, |T_i| / R_i) <= force_tol`` (default ``1e-4 p_max``) with ``F_i``,
@@ -261,7 +261,7 @@ class _Sim:
     """A serial LAMMPS instance holding one packing between four walls."""
 
     def __init__(self, arrays, *, k_n, k_t, gamma_n, gamma_t, mu, dt, gamma, skin,
-                 box_margin, workdir):
+                 box_margin, workdir, mu_wall=0.0):
         self.n = arrays["radius"].size
         self.radius = arrays["radius"]
         self.mass = arrays["mass"]
@@ -271,7 +271,7 @@ class _Sim:
         self.gamma = float(gamma)
         self.skin = float(skin)
         self.model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
-        self.wall_model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, 0.0)
+        self.wall_model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu_wall)
         classes, self.type_of = np.unique(np.stack([self.radius, self.mass], axis=1),
                                           axis=0, return_inverse=True)
         self.type_of = np.asarray(self.type_of).reshape(-1) + 1  # LAMMPS types from 1
@@ -453,8 +453,8 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
                      global_damping=None, dt_fraction=0.1, dt_overlap=0.01, dt=None,
                      check_every=500, force_tol=None, energy_tol=None,
                      max_md_steps=2_000_000, restore=True, skin=None, box_margin=None,
-                     workdir=None) -> dict:
-    """One compression--decompression cycle of ``packing`` in LAMMPS with damped MD.
+                     workdir=None, n_cycles=1, mu_wall=0.0) -> dict:
+    """``n_cycles`` compression--decompression cycles of ``packing`` in LAMMPS (damped MD).
 
     Args:
       packing: a ``jaxgran.Packing`` (or anything with ``position, radius, mass, lo, hi``).
@@ -474,6 +474,7 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
       skin: neighbour skin (default ``min(R) / 2``).
       box_margin: LAMMPS box margin beyond the initial x walls.
       workdir: folder for the data/restart files (default: a temporary folder).
+      n_cycles: cycles to run; ``mu_wall``: the walls' friction coefficient.
 
     Returns:
       dict with per accepted step (row 0: the starting packing relaxed in place) numpy
@@ -503,7 +504,7 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
     length0 = float(arrays["hi"][0] - arrays["lo"][0])
     if box_margin is None:
         box_margin = max(0.25 * length0, 4.0 * float(radius.max()))
-    params = dict(k_n=k_n, k_t=k_t, gamma_n=gamma_n, gamma_t=gamma_t, mu=mu, mu_wall=0.0,
+    params = dict(k_n=k_n, k_t=k_t, gamma_n=gamma_n, gamma_t=gamma_t, mu=mu, mu_wall=mu_wall,
                   p_max=p_max, strain_step=strain_step, p_zero=p_zero,
                   p_tolerance=p_tolerance, max_refinements=max_refinements,
                   loose_growth=loose_growth, loose_max_factor=loose_max_factor,
@@ -518,11 +519,14 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
     workdir = tempfile.mkdtemp(prefix="lammps_cycle_") if own_dir else workdir
     rows = {k: [] for k in ("phi", "pressure", "sigma_xx", "sigma_yy", "leg", "md_steps",
                             "converged", "max_force", "kinetic", "step_size", "wall_lo",
-                            "wall_hi", "relax_time_s")}
+                            "wall_hi", "relax_time_s", "cycle")}
     start = time.perf_counter()
     restart_time = 0.0
     sim = _Sim(arrays, k_n=k_n, k_t=k_t, gamma_n=gamma_n, gamma_t=gamma_t, mu=mu, dt=dt,
-               gamma=global_damping, skin=skin, box_margin=box_margin, workdir=workdir)
+               gamma=global_damping, skin=skin, box_margin=box_margin, workdir=workdir,
+               mu_wall=mu_wall)
+    cycle = 0
+    cycle_ends = []
     version = int(sim.lmp.version())
     relax_args = (force_tol, energy_tol, check_every, max_md_steps)
     total_md = rejected_md = rejected = 0
@@ -537,7 +541,7 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
                                ("converged", ok), ("max_force", largest),
                                ("kinetic", kinetic), ("step_size", step_size),
                                ("wall_lo", sim.lo[0]), ("wall_hi", sim.hi[0]),
-                               ("relax_time_s", seconds)):
+                               ("relax_time_s", seconds), ("cycle", cycle)):
                 rows[key].append(value)
             return p
 
@@ -592,8 +596,13 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
                 leg, step_size, refinements, leg_steps = DECOMPRESS, full, 0, 0
                 continue
             if not compressing and p <= p_zero * p_max:
-                completed = True
-                break
+                cycle_ends.append(time.perf_counter() - start)
+                cycle += 1
+                if cycle == n_cycles:
+                    completed = True
+                    break
+                leg, step_size, refinements, leg_steps = COMPRESS, full, 0, 0
+                continue
             if leg_steps >= max_steps_per_leg:
                 warnings.warn(f"{max_steps_per_leg} quasi-static steps in leg {leg} without "
                               f"reaching its turning point (P = {p:.4g})", RuntimeWarning)
@@ -606,7 +615,12 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
 
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["converged"] = out["converged"].astype(bool)
-    out.update(_summary(out, p_max))
+    first = {k: v[out["cycle"] == 0] for k, v in out.items()}
+    out.update(_summary(first, p_max))
+    out["cycle_end_s"] = np.asarray(cycle_ends)
+    per_cycle = [_summary(_cycle_rows(out, c), p_max) for c in range(len(cycle_ends))]
+    out["cycle_area"] = np.asarray([c["loop_area"] for c in per_cycle])
+    out["cycle_phi_at_pmax"] = np.asarray([c["phi_at_pmax"] for c in per_cycle])
     out.update(dict(
         n=n, completed=completed, accepted_steps=int(out["phi"].size - 1),
         rejected_steps=rejected, total_md_steps=int(total_md), rejected_md_steps=int(rejected_md),
@@ -622,6 +636,18 @@ def run_lammps_cycle(packing, *, k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t
         warnings.warn(f"{int((~out['converged']).sum())} of {out['converged'].size} "
                       "relaxations did not converge within max_md_steps", RuntimeWarning)
     return out
+
+
+def _cycle_rows(out, c) -> dict:
+    """Rows of cycle ``c``, opened by the last row of the cycle before (as cycle_table)."""
+    idx = np.flatnonzero(out["cycle"] == c)
+    if c > 0:
+        idx = np.concatenate([[idx[0] - 1], idx])
+    keys = ("phi", "pressure", "leg")
+    rows = {k: out[k][idx] for k in keys}
+    rows["leg"] = rows["leg"].copy()
+    rows["leg"][0] = COMPRESS
+    return rows
 
 
 def _summary(rows, p_max) -> dict:

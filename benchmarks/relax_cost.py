@@ -1,7 +1,7 @@
 """Cost of one FIRE iteration in a batched relaxation, against one Verlet step.
 
 Profiling groundwork for issue 4: how much dearer a FIRE iteration of the quasi-static
-protocol (``fire_relax_batch``: force evaluation with history, mixing, batch-wide rebuild
+protocol (``relax_batch``: force evaluation with history, mixing, batch-wide rebuild
 decision, convergence residual) is than a plain velocity-Verlet step on the same
 configurations. Each configuration is a ``random_packing`` at Phi = 0.84 squeezed 0.5 %
 (as ``force_throughput.py``), Hertz–Mindlin, mu = 0.3, float64. FIRE runs a fixed number
@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
-from jaxgran.relax import fire_relax_batch  # noqa: E402
+from jaxgran.relax import relax_batch  # noqa: E402
 
 
 def squeezed(n, seed):
@@ -48,7 +48,7 @@ def measure(n, members, iterations):
     tol = jg.Tolerance(force_tolerance=1e-300, absolute_force=0.0, kinetic_tolerance=1e-300,
                        energy_floor=1e-300, max_steps=iterations)
     config = jg.FireConfig(dt_start=bound / 12, dt_max=bound / 2, tolerance=tol)
-    relax = jax.jit(lambda sy, st: fire_relax_batch(model, pair_fns, config, sy, st))
+    relax = jax.jit(lambda sy, st: relax_batch(model, pair_fns, config, sy, st))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         jax.block_until_ready(relax(system, state))

@@ -45,7 +45,7 @@ def main(argv) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxgran import runner
+    from jaxgran import build as jgbuild
     from jaxgran.calibration import (
         LoopFit,
         calibrate,
@@ -56,7 +56,6 @@ def main(argv) -> int:
     )
     from jaxgran.config import Config
     from jaxgran.protocol import run_cycles
-    from jaxgran.protocol.ensemble import prepare_ensemble
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -67,17 +66,20 @@ def main(argv) -> int:
                  "reset_ratio": args.reset_ratio},
         protocol={"n_cycles": cycle + 1, "strain_step": 5e-4})
     p_max = config.protocol.p_max
-    packings = runner.build_packings(config)
-    model, params = runner.build_model(config)
-    relaxation, _ = runner.build_relaxation(config, model, params, packings)
-    pair_fns, system, state = prepare_ensemble(model, params, packings)
-    start = {0: (system, state)}
-
-    def keep(n, system_n, state_n, rows, turning):
-        start[n] = (system_n, state_n)
-
-    _, _, rows = run_cycles(model, pair_fns, relaxation, runner.build_protocol(config),
-                            system, state, overlap=config.relax.overlap, on_cycle=keep)
+    r = jgbuild.build(config)
+    packings, model, relaxation, pair_fns = r.packings, r.model, r.relaxation, r.pair_fns
+    system, state = r.system, r.state
+    if cycle:  # train to the end of cycle `cycle`, then record cycle `cycle` + 1 from there
+        train = config.replace(protocol={"n_cycles": cycle})
+        system, state, before = run_cycles(model, pair_fns, relaxation, train.protocol,
+                                           system, state, overlap=config.relax.overlap)
+    _, _, rows = run_cycles(model, pair_fns, relaxation, config.protocol, system, state,
+                            first_cycle=cycle, overlap=config.relax.overlap,
+                            initial_length=[float(p.hi[0] - p.lo[0]) for p in packings])
+    if cycle:
+        rows = {k: np.concatenate([before[k], rows[k]]) for k in rows
+                if k not in ("contact_keys", "turning_positions")}
+    start = {cycle: (system, state)}
     member = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
     system0, state0 = (member(t) for t in start[cycle])
     target = target_from_rows(rows, 0, [cycle], p_max,

@@ -44,7 +44,7 @@ def main(argv) -> int:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from jaxgran import runner
+    from jaxgran import build as jgbuild
     from jaxgran.config import Config
     from jaxgran.gradients import quasistatic
     from jaxgran.gradients import (
@@ -57,7 +57,6 @@ def main(argv) -> int:
         with_params,
     )
     from jaxgran.protocol import cycle_table, run_cycles
-    from jaxgran.protocol.ensemble import prepare_ensemble
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -66,18 +65,17 @@ def main(argv) -> int:
         contact={"mu": args.mu, "reset_ratio": args.reset_ratio},
         protocol={"n_cycles": args.cycles})
     p_max = config.protocol.p_max
-    packings = runner.build_packings(config)
+    packings = jgbuild.build_packings(config)
     relaxation = None
 
     def train(mu):
         nonlocal relaxation
         cfg = config.replace(contact={"mu": mu})
-        model, params = runner.build_model(cfg)
-        relaxation, _ = runner.build_relaxation(cfg, model, params, packings)
-        pair_fns, system, state = prepare_ensemble(model, params, packings)
-        _, _, rows = run_cycles(model, pair_fns, relaxation, runner.build_protocol(cfg),
-                                system, state, overlap=cfg.relax.overlap)
-        return model, pair_fns, system, state, rows
+        r = jgbuild.build(cfg, packings)
+        relaxation = r.relaxation
+        _, _, rows = run_cycles(r.model, r.pair_fns, relaxation, cfg.protocol, r.system,
+                                r.state, overlap=cfg.relax.overlap)
+        return r.model, r.pair_fns, r.system, r.state, rows
 
     t0 = time.perf_counter()
     model, pair_fns, system, state, rows = train(args.mu)

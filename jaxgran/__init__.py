@@ -10,13 +10,15 @@ Layout (one responsibility per module):
   neighbors  half pair lists over jax-md with history remapped by pair key
   forces     total forces, torques, wall forces, stress and energies of one configuration
   integrate  velocity Verlet, critical time step
-  relax/     FIRE and damped MD under lax.while_loop, convergence criteria
+  relax/     FIRE and damped MD as start/move/land functions, their loops, criteria
   stress     Love–Weber stress, pressure, packing fraction
   engine     host drivers: overflow reallocation, status -> errors
   packing    random starting configurations
   io/        starting configurations, snapshots, LAMMPS reference runner and data files
-  protocol/  cyclic uniaxial training: quasi-static step, ensemble driver, observables
-  config     the TOML run configuration; runner: run(config); results: the results file
+  protocol/  the in-flight ensemble driver (every member on its own protocol clock), the
+             protocol seam, the seed's cyclic training, the quasi-static step, observables
+  config     the TOML run configuration; build: build(config) assembles a run for the
+             runner, experiments and benchmarks; runner: run(config); results: the file
   analysis/  power-law fits (optax) with a bootstrap; plots: the seed's figures
   gradients/ forward mode through replayed cycles, the quasi-static tangent, implicit
              adjoint at equilibrium, checkpointed dynamics; calibration: parameters

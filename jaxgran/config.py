@@ -34,6 +34,15 @@ def _check(ok: bool, key: str, value, requirement: str) -> None:
         raise ConfigError(f"{key} = {value!r}: {requirement}")
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_real(value) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSection:
     """``[run]``: the ensemble as a whole.
@@ -155,7 +164,7 @@ class ContactSection:
                "[contact].reset_ratio", self.reset_ratio, "must lie in (0, 1]")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class ProtocolSection:
     """``[protocol]``: the cyclic uniaxial loading.
 
@@ -174,6 +183,7 @@ class ProtocolSection:
         ``loose_ceiling * p_max`` is halved and redone.
       max_refinements: step halvings allowed to land on P_max.
       max_steps_per_leg: guard against a leg that never turns.
+      axis: the compression axis: 0 (x, the seed's short side) or 1 (y).
     """
 
     p_max: float = 2.0
@@ -187,6 +197,10 @@ class ProtocolSection:
     loose_ceiling: float = 0.02
     max_refinements: int = 16
     max_steps_per_leg: int = 5000
+    axis: int = 0
+
+    def __post_init__(self):
+        self.validate()  # also built directly, as LoadingProtocol, from Python
 
     def validate(self):
         _check(_is_real(self.p_max) and self.p_max > 0, "[protocol].p_max", self.p_max,
@@ -211,6 +225,8 @@ class ProtocolSection:
             value = getattr(self, name)
             _check(_is_int(value) and value >= 1, f"[protocol].{name}", value,
                    "must be an integer >= 1")
+        _check(self.axis in (0, 1) and _is_int(self.axis), "[protocol].axis", self.axis,
+               "must be 0 (x) or 1 (y)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -372,15 +388,6 @@ def _build(name: str, table: dict):
 def _suggest(key, options) -> str:
     close = difflib.get_close_matches(key, list(options), n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value) -> bool:
-    return (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value))
 
 
 def _plain(value: Any):

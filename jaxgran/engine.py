@@ -18,22 +18,45 @@ from jaxgran._dataclass import replace
 from jaxgran.contact import ContactModel
 from jaxgran.integrate import check_time_step, verlet_step
 from jaxgran.neighbors import PairList, PairListFns
-from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, damped_relax, fire_relax
-from jaxgran.relax import fire_relax_batch
+from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one
 from jaxgran.state import State, System
 from jaxgran import status as st
 
 MAX_REALLOCATIONS = 8
 
 
+def with_room(call, inputs, *, overflowed, regrow, what: str = "the work",
+              reallocations: int = MAX_REALLOCATIONS):
+    """The one overflow loop of every host driver: run, reallocate, redo.
+
+    Args:
+      call: ``call(inputs) -> out``, a compiled function.
+      inputs: its inputs.
+      overflowed: ``overflowed(out) -> bool``: a fixed buffer overflowed during ``call``.
+      regrow: ``regrow(inputs, out) -> inputs`` with larger buffers (histories carried
+        over by pair key); ``call`` is then redone from them, so nothing is dropped and the
+        result equals a run with ample buffers.
+      what: named in the error.
+
+    Returns:
+      ``out`` of the first call that did not overflow.
+
+    Raises:
+      RelaxationError: still overflowing after ``reallocations`` regrowths.
+    """
+    for _ in range(reallocations):
+        out = call(inputs)
+        if not overflowed(out):
+            return out
+        inputs = regrow(inputs, out)
+    raise st.RelaxationError(f"{what}: the neighbour list still overflows after "
+                             f"{reallocations} reallocations")
+
+
 @functools.lru_cache(maxsize=None)
 def _compiled_relax(model, pair_fns, config, batched: bool):
-    if isinstance(config, FireConfig):
-        method = fire_relax_batch if batched else fire_relax
-        return jax.jit(functools.partial(method, model, pair_fns, config))
-    # Damped MD under vmap still takes its rebuild decision per member (a select).
-    fn = functools.partial(damped_relax, model, pair_fns, config)
-    return jax.jit(jax.vmap(fn) if batched else fn)
+    fn = relax_batch if batched else relax_one
+    return jax.jit(functools.partial(fn, model, pair_fns, config))
 
 
 def check_relax_config(model, config, system: System, overlap: float) -> None:
@@ -72,15 +95,12 @@ def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, st
     batched = state.position.ndim == 3
     check_relax_config(model, config, system, overlap)
     fn = _compiled_relax(model, pair_fns, config, batched)
-    for _ in range(MAX_REALLOCATIONS):
-        result = fn(system, state)
-        codes = np.atleast_1d(np.asarray(result.status))
-        if not np.any(codes == st.OVERFLOW):
-            break
-        state = replace(state, pairs=regrow(pair_fns, state, result.state.pairs))
-    else:
-        raise st.RelaxationError("neighbour list still overflows after "
-                                 f"{MAX_REALLOCATIONS} reallocations")
+    result = with_room(
+        lambda s: fn(system, s), state,
+        overflowed=lambda r: bool(np.any(np.asarray(r.status) == st.OVERFLOW)),
+        regrow=lambda s, r: replace(s, pairs=regrow(pair_fns, s, r.state.pairs)),
+        what="relax")
+    codes = np.atleast_1d(np.asarray(result.status))
     _raise_on_status(codes, result, config)
     if np.any(codes == st.MAX_STEPS):
         message = (f"{int(np.sum(codes == st.MAX_STEPS))} of {codes.size} relaxations did not "
@@ -160,14 +180,11 @@ def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: 
     fn = _compiled_chunk(model, pair_fns, float(dt), float(global_damping), int(record_every))
     snapshots = [state]
     for _ in range(n_steps // record_every):
-        for _ in range(MAX_REALLOCATIONS):
-            new = fn(system, state)
-            if not bool(new.pairs.overflow):
-                break
-            state = replace(state, pairs=pair_fns.grow(state.position, new.pairs,
-                                                       previous=state.pairs))
-        else:
-            raise st.RelaxationError("neighbour list still overflows after reallocation")
+        new = with_room(
+            lambda s: fn(system, s), state, overflowed=lambda out: bool(out.pairs.overflow),
+            regrow=lambda s, out: replace(s, pairs=pair_fns.grow(s.position, out.pairs,
+                                                                 previous=s.pairs)),
+            what="simulate")
         if not bool(jnp.all(jnp.isfinite(new.position)) & jnp.all(jnp.isfinite(new.force))):
             raise st.NonFiniteError(st.non_finite_message(
                 "position or force", len(snapshots) * record_every, float("nan"), dt))

@@ -90,7 +90,7 @@ def velocity_verlet(model: ContactModel, pair_fns: PairListFns, dt, *,
     return Integrator(init_fn, step_fn)
 
 
-def _drift(model, system: System, state: State, dt):
+def drift(model, system: System, state: State, dt):
     """Half kick and drift: (position, velocity, angular_velocity) at the half step."""
     particles = system.particles
     velocity = state.velocity + 0.5 * dt * state.force / particles.mass[:, None]
@@ -104,13 +104,21 @@ def _drift(model, system: System, state: State, dt):
 
 def _kick(model, system: System, state: State, pairs: PairList, drifted, dt, global_damping):
     """Forces at the drifted positions, then the second half kick."""
-    particles = system.particles
-    mass = particles.mass[:, None]
-    inertia = particles.inertia
     position, velocity, angular_velocity = drifted
     half = _replace(state, position=position, velocity=velocity,
                     angular_velocity=angular_velocity)
     result = evaluate(model, system, half, pairs, dt)
+    return kick(model, system, state, pairs, drifted, dt, global_damping, result), result
+
+
+def kick(model, system: System, state: State, pairs: PairList, drifted, dt, global_damping,
+         result: ForceResult) -> State:
+    """The second half kick of velocity Verlet, given the evaluation ``result`` at the
+    drifted positions (``drifted`` from :func:`drift`)."""
+    particles = system.particles
+    mass = particles.mass[:, None]
+    inertia = particles.inertia
+    position, velocity, angular_velocity = drifted
     force = result.force - global_damping * mass * velocity
     torque = result.torque - global_damping * inertia * angular_velocity
     global_power = global_damping * (jnp.sum(mass * velocity**2)
@@ -118,7 +126,7 @@ def _kick(model, system: System, state: State, pairs: PairList, drifted, dt, glo
     velocity = velocity + 0.5 * dt * force / mass
     if model.friction:
         angular_velocity = angular_velocity + 0.5 * dt * torque / inertia
-    new = State(
+    return State(
         position=position,
         velocity=velocity,
         angular_velocity=angular_velocity,
@@ -129,12 +137,11 @@ def _kick(model, system: System, state: State, pairs: PairList, drifted, dt, glo
         dissipation=state.dissipation.add(result.slip_energy, dt * result.damping_power,
                                           dt * global_power),
     )
-    return new, result
 
 
 def verlet_step(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
     """One velocity-Verlet step; returns ``(new_state, force_result)``."""
-    drifted = _drift(model, system, state, dt)
+    drifted = drift(model, system, state, dt)
     pairs = pair_fns.update(drifted[0], state.pairs, friction=model.friction)
     return _kick(model, system, state, pairs, drifted, dt, global_damping)
 
@@ -149,7 +156,7 @@ def verlet_step_batch(model, pair_fns, system: System, state: State, dt, global_
     needs changes nothing (slots are sorted by pair key), so each member's trajectory is
     the one it has alone, bit for bit.
     """
-    drifted = jax.vmap(lambda sy, st: _drift(model, sy, st, dt))(system, state)
+    drifted = jax.vmap(lambda sy, st: drift(model, sy, st, dt))(system, state)
     pairs = pair_fns.update_batch(drifted[0], state.pairs, friction=model.friction)
     return jax.vmap(lambda sy, st, p, d: _kick(model, sy, st, p, d, dt, global_damping))(
         system, state, pairs, drifted)

@@ -12,11 +12,14 @@ gain at these sizes) holding
 * ``cycle_<field>``: the per-cycle observables, shape (members, cycles done);
 * ``keys_*``: the disk–disk contacts at each turning point (pair keys i * N + j,
   concatenated, with member / cycle / leg / offset index arrays);
-* ``checkpoint_*``: the ensemble at the end of the last finished cycle (positions,
-  velocities, angular velocities, walls, tangential histories by pair, dissipation
-  tallies), from which ``jaxgran run`` resumes.
+* ``checkpoint_leaf000 ...``: the complete in-flight state of the ensemble (every leaf of
+  :class:`jaxgran.protocol.inflight.Member`, in ``jax.tree_util`` order: configurations,
+  pair lists with their histories, relaxation and protocol state), from which ``jaxgran
+  run`` resumes bit for bit; ``header["checkpoint"]`` records the buffer sizes.
 
-The file is rewritten after every cycle to a temporary name in the same folder, flushed to
+Rows are stored member by member, each member's in order. The file is rewritten whenever a
+member finishes a cycle (and at least every 5 minutes) to a temporary name in the same
+folder, flushed to
 disk and renamed over the old one (``os.replace`` is atomic on POSIX), so a crash or an
 interrupt leaves either the previous complete file or the new one, never a torn file, and
 no finished cycle is lost.
@@ -32,15 +35,10 @@ import pathlib
 import numpy as np
 
 FORMAT = "jaxgran-results"
-VERSION = 1
+VERSION = 2  # 2: in-flight checkpoints (leaves of the members), rows member by member
 UNITS = ("reduced: length = small-disk diameter, mass = disk mass, time = the unit that "
          "makes k_n' (Hooke: force/length; Hertz: force/length^1.5) and gamma_n' numeric; "
          "P = (sigma_xx + sigma_yy) / 2 is a force per length; energies in force x length")
-
-CHECKPOINT_FIELDS = ("position", "velocity", "angular_velocity", "wall_lo", "wall_hi",
-                     "wall_history", "slip", "contact_damping", "global_damping", "pair_idx",
-                     "pair_history")
-
 
 @dataclasses.dataclass
 class Results:
@@ -51,7 +49,7 @@ class Results:
       rows: per-step rows, dict of arrays with a leading row axis.
       table: per-cycle observables, dict of (members, cycles) arrays.
       contact_keys: per member a list of (cycle, leg, int64 keys) at each turning point.
-      checkpoint: dict of arrays (:data:`CHECKPOINT_FIELDS`) or None.
+      checkpoint: dict of arrays (``leaf000``, ...: the in-flight state) or None.
     """
 
     header: dict

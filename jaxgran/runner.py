@@ -1,15 +1,15 @@
 """``run(config)``: a whole training run from a :class:`~jaxgran.config.Config`.
 
-Builds the starting packings, the contact law and the relaxation from the configuration,
-trains the ensemble cycle by cycle with :func:`jaxgran.protocol.run_cycles`, and after
-every cycle rewrites the results file (with a checkpoint of the ensemble) and appends the
-turning-point snapshots. An interrupted run is resumed from its last finished cycle by
-running it again with the same configuration and output folder.
+Assembles the run with :func:`jaxgran.build.build`, trains the ensemble on the in-flight
+driver (:mod:`jaxgran.protocol.drive`: every member on its own protocol clock), and
+rewrites the results file whenever a member finishes a cycle (and at least every
+``SAVE_EVERY_S`` seconds), with a checkpoint of the complete in-flight state. An
+interrupted run is resumed from its last checkpoint by running it again with the same
+configuration and output folder, and continues bit for bit.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import os
 import pathlib
@@ -23,77 +23,24 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran._dataclass import replace
+from jaxgran.build import build
 from jaxgran.config import Config, ConfigError
-from jaxgran.contact import ContactModel, contact_params
-from jaxgran.integrate import critical_time_step, initial_state
-from jaxgran.neighbors import PairList
-from jaxgran.packing import Packing, random_packing
-from jaxgran.particles import make_particles
+from jaxgran.engine import check_relax_config, stack_pair_lists
+from jaxgran.neighbors import PairListFns
 from jaxgran.progress import Progress
-from jaxgran.protocol import COMPRESS, LoadingProtocol, cycle_table, run_cycles
-from jaxgran.protocol.ensemble import prepare_ensemble, stack
-from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
-from jaxgran.relax import DampedConfig, FireConfig, Tolerance
+from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
+from jaxgran.protocol.cycle import Recorder, progress_info, warn_flags
+from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
+from jaxgran.protocol.drive import start_members
 from jaxgran.results import FORMAT, UNITS, VERSION, Results
-from jaxgran.state import Dissipation
+from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
-
-def build_packings(config: Config) -> list[Packing]:
-    """The starting configurations: random (seeded) or loaded from ``[packing].files``."""
-    pk = config.packing
-    if pk.files:
-        from jaxgran.io.configuration import load_packing
-
-        return [load_packing(f) for f in pk.files]
-    radius = None
-    if pk.dispersity == "polydisperse":
-        from jaxgran.packing import polydisperse_radii
-
-        radius = polydisperse_radii(pk.n, pk.diameters)
-    return [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect, seed=config.run.seed + k,
-                           size_ratio=pk.size_ratio, radius=radius)
-            for k in range(config.run.members)]
-
-
-def build_model(config: Config):
-    """``(model, params)`` of the ``[contact]`` section in the run's precision."""
-    c = config.contact
-    model = ContactModel(normal=c.normal, friction=c.friction)
-    params = contact_params(k_n=c.k_n, k_t=c.k_t if c.friction else 0.0, gamma_n=c.gamma_n,
-                            gamma_t=c.gamma_t if c.friction else 0.0, mu=c.mu,
-                            mu_wall=c.mu_wall, reset_ratio=c.reset_ratio,
-                            dtype=_dtype(config))
-    return model, params
-
-
-def build_protocol(config: Config) -> LoadingProtocol:
-    # [protocol] is LoadingProtocol's keyword list (compression along x, axis 0)
-    return LoadingProtocol(**dataclasses.asdict(config.protocol))
-
-
-def build_relaxation(config: Config, model, params, packings):
-    """The FIRE or damped-MD configuration and the Verlet bound it was scaled from."""
-    r, p_max = config.relax, config.protocol.p_max
-    particles = make_particles(np.concatenate([q.radius for q in packings]),
-                               np.concatenate([q.mass for q in packings]))
-    bound = critical_time_step(model, params, particles, r.overlap)
-    # The absolute criteria are on the scale of the loading (a contact force of P_max times
-    # a small diameter, its elastic energy ~ that force times the overlap), so that the
-    # loose states near P = 0 are judged as strictly as the loaded ones, not infinitely so.
-    tolerance = Tolerance(force_tolerance=r.force_tolerance,
-                          kinetic_tolerance=r.kinetic_tolerance,
-                          absolute_force=r.absolute_force * p_max,
-                          energy_floor=r.kinetic_tolerance * p_max * r.overlap,
-                          max_steps=r.max_steps)
-    dt = r.dt * bound
-    if r.method == "fire":
-        return FireConfig(dt_start=dt / 6, dt_max=dt, tolerance=tolerance), bound
-    return DampedConfig(dt=dt, global_damping=r.global_damping, tolerance=tolerance), bound
+SAVE_EVERY_S = 300.0
 
 
 def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
-        stream=None) -> Results:
-    """Train the configured ensemble; write ``out/results.npz`` (and snapshots) per cycle.
+        stream=None, chunk_iterations: int | None = None) -> Results:
+    """Train the configured ensemble; write ``out/results.npz`` (and snapshots) as it goes.
 
     Args:
       config: the run.
@@ -102,6 +49,9 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
       resume: continue from ``out/results.npz`` if it holds a run of the same
         configuration with fewer cycles done (interrupted, or extended by raising
         ``n_cycles``); False: refuse to.
+      chunk_iterations: iterations per compiled chunk between progress updates and
+        checkpoints (default ``protocol.drive.CHUNK_ITERATIONS``; results do not depend
+        on it).
 
     Returns:
       The :class:`~jaxgran.results.Results` (``header["complete"]`` is True).
@@ -116,70 +66,162 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
         return previous
     t0 = time.time()
-    packings = build_packings(config)
-    model, params = build_model(config)
-    protocol = build_protocol(config)
-    relaxation, bound = build_relaxation(config, model, params, packings)
-    pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=_dtype(config),
-                                               skin=config.run.skin)
-    header = _header(config, packings, relaxation, bound, previous)
+    r = build(config)
+    check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
+    header = _header(config, r.packings, r.relaxation, r.bound, previous)
+    rows_before, keys_before = None, [[] for _ in r.packings]
     first = 0
-    rows_before, keys_before = None, [[] for _ in packings]
     if previous is not None:
         first = previous.cycles_done
-        system, state = restore(model, pair_fns, system, state, previous.checkpoint)
+        members = restore_members(r, previous.checkpoint, previous.header)
         rows_before, keys_before = previous.rows, previous.contact_keys
+    else:
+        members = start_members(r.model, r.relaxation, r.protocol, r.protocol_params,
+                                r.system, r.state, 0)
+    params = r.protocol_params
     devices = usable_devices(config.members)
     if config.run.devices:
         devices = devices[:1] if config.run.devices == 1 else usable_devices(
             config.members, jax.devices()[:config.run.devices])
     if len(devices) > 1:  # members spread over the devices; each member stays on one
-        system, state = shard_ensemble((system, state), ensemble_mesh(devices))
+        params, members = shard_ensemble((params, members), ensemble_mesh(devices))
     header["devices"] = len(devices)
-    shown = Progress(protocol.n_cycles, protocol.p_max, first_cycle=first, stream=stream,
+    header["checkpoint"] = dict(rows=ROW_CAPACITY, turns=TURN_CAPACITY)
+    n_cycles = config.protocol.n_cycles
+    shown = Progress(n_cycles, config.protocol.p_max, first_cycle=first, stream=stream,
                      enabled=progress)
     if previous is not None and progress:
         shown.stream.write(f"resuming {out} after cycle {first}\n")
     snapshots = out / "snapshots" if (out is not None and config.output.snapshots) else None
-    state_of = {}
+    if snapshots is not None and previous is None:
+        for old in snapshots.glob("member_*.xyz"):  # a fresh run starts fresh snapshots
+            old.unlink()
+    recorder = Recorder(len(r.packings))
+    saved = dict(at=time.time(), done=first, results=previous)
 
-    def on_cycle(n, system_n, state_n, rows, turning):
-        merged = _merge(rows_before, rows)
-        keys = [before + [(c, l, k) for c, l, k in now]
-                for before, now in zip(keys_before, turning)]
-        table = cycle_table(merged, keys, p_max=protocol.p_max)
-        header["cycles_done"] = n
-        header["cycle_wall_time_s"].append(round(time.time() - shown.cycle_start, 3))
-        header.setdefault("step_calls_per_cycle", []).append(calls["n"])
-        calls["n"] = 0
+    def save(members_now, done):
+        merged = _merge(rows_before, recorder.rows())
+        order = np.argsort(merged["member"], kind="stable")  # each member's rows together
+        merged = {k: v[order] for k, v in merged.items()}
+        keys = [before + now for before, now in zip(keys_before, recorder.contact_keys)]
+        complete_rows = {k: v[merged["cycle"] < done] for k, v in merged.items()}
+        table = (cycle_table(complete_rows, keys, p_max=config.protocol.p_max) if done
+                 else {})
+        header["cycles_done"] = done
         header["wall_time_s"] = round(header.get("wall_time_before_s", 0.0)
                                       + time.time() - t0, 3)
         header["relaxations"] = int(merged["status"].size)
         header["not_converged"] = int(np.sum(merged["status"] != st.CONVERGED))
         header["force_evaluations"] = int(np.sum(merged["iterations"]))
-        header["complete"] = n == protocol.n_cycles
+        header["evaluations"] = np.asarray(members_now.evaluations).tolist()
+        header["idle_evaluations"] = np.asarray(members_now.idle_evaluations).tolist()
+        header["complete"] = done >= n_cycles
         header["finished"] = _now() if header["complete"] else None
         result = Results(header=header, rows=merged, table=table, contact_keys=keys,
-                         checkpoint=checkpoint(system_n, state_n))
+                         checkpoint=checkpoint(members_now))
         if out is not None:
+            result.save(out)  # first the results: extras never cost a finished cycle
             if snapshots is not None:
-                _write_snapshots(snapshots, rows["turning_positions"], n, merged, packings)
-            result.save(out)
-        for k in range(len(rows["turning_positions"])):  # written: drop the positions
-            rows["turning_positions"][k].clear()
-        state_of["results"] = result
-        shown.cycle_done(n, _summary(table, n - 1))
+                _write_snapshots(snapshots, recorder.turning_positions, merged, r.packings)
+        for entries in recorder.turning_positions:  # written: drop the positions
+            entries.clear()
+        saved.update(at=time.time(), results=result)
+        return result, table
 
-    calls = {"n": 0}
+    def on_chunk(members_now, record):
+        recorder.add(record)
+        info = progress_info(members_now, n_cycles)
+        done = int(min(info["cycle"].min(), n_cycles))
+        finished = any(leg == DECOMPRESS for _, _, leg, *_ in record.turns)
+        if finished or done > saved["done"] or time.time() - saved["at"] > SAVE_EVERY_S:
+            before = saved["done"]
+            for _ in range(before, done):
+                header["cycle_wall_time_s"].append(round(time.time() - shown.cycle_start, 3))
+            result, table = save(members_now, done)
+            for n in range(before + 1, done + 1):
+                shown.cycle_done(n, _summary(table, n - 1))
+            saved["done"] = done
+        shown.step(dict(info, step=int(np.sum(info["relaxations"]))))
 
-    def step(info):
-        calls["n"] += 1
-        shown.step(info)
+    members = drive(r.model, r.pair_fns, r.relaxation, r.protocol, params, members,
+                    on_chunk=on_chunk, chunk_iterations=chunk_iterations or CHUNK_ITERATIONS)
+    result = saved["results"]
+    if result is None or result.cycles_done < n_cycles:
+        result, _ = save(members, n_cycles)
+    warn_flags(result.rows, config.protocol)
+    return result
 
-    run_cycles(model, pair_fns, relaxation, protocol, system, state, progress=step,
-               on_cycle=on_cycle, first_cycle=first, overlap=config.relax.overlap,
-               initial_length=[float(p.hi[0] - p.lo[0]) for p in packings])
-    return state_of.get("results", previous)
+
+def checkpoint(members) -> dict:
+    """The complete in-flight state as numpy arrays, one per leaf (``leaf000``, ...)."""
+    leaves = jax.tree_util.tree_leaves(members)
+    return {f"leaf{i:03d}": np.asarray(x) for i, x in enumerate(leaves)}
+
+
+def restore_members(r, saved: dict, header: dict):
+    """The members of a checkpoint, put back onto a template of the same tree structure
+    (pair lists of the saved capacities), so the run continues exactly."""
+    if not saved:
+        raise ConfigError("the results file has no checkpoint to resume from")
+    names = sorted(k for k in saved if k.startswith("leaf"))
+    if not names:
+        raise ConfigError("the results file's checkpoint was written by an older jaxgran "
+                          "(per-cycle format); rerun into a new --out folder")
+    template = start_members(r.model, r.relaxation, r.protocol, r.protocol_params, r.system,
+                             r.state, 0, **header.get("checkpoint", {}))
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(leaves) != len(names):
+        raise ConfigError(f"the checkpoint holds {len(names)} arrays, this configuration "
+                          f"needs {len(leaves)}: it was written by another jaxgran version")
+    capacity = saved[names[_pair_leaf(template)]].shape[-1]
+    template = _with_capacity(r, template, capacity)
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    restored = []
+    for name, leaf in zip(names, leaves):
+        value = saved[name]
+        if value.shape != leaf.shape:
+            raise ConfigError(f"checkpoint array {name} has shape {value.shape}, this "
+                              f"configuration gives {leaf.shape}: not the same run")
+        restored.append(jnp.asarray(value, leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def _pair_leaf(members) -> int:
+    """Index of the leaf holding the loop state's pair indices (its capacity)."""
+    target = members.loop.state.pairs.idx
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(members)):
+        if leaf is target:
+            return i
+    raise RuntimeError("pair indices not found among the members' leaves")
+
+
+def _with_capacity(r, members, capacity: int):
+    """``members`` whose pair lists (both of them) have exactly ``capacity`` slots."""
+    size = members.phase.shape[0]
+    _, cells = PairListFns.capacities(members.loop.state.pairs)
+    lists = []
+    positions = []
+    for s in (members.loop.state, members.base_state):
+        for k in range(size):
+            x = s.position[k]
+            positions.append(x)
+            lists.append(r.pair_fns.allocate(x, min_capacity=capacity,
+                                             min_cell_capacity=cells,
+                                             history_dtype=s.pairs.history.dtype))
+    stacked = stack_pair_lists(r.pair_fns, positions, lists)
+    if stacked.idx.shape[-1] != capacity:
+        raise ConfigError(f"cannot rebuild pair lists of capacity {capacity} for the "
+                          f"checkpoint (got {stacked.idx.shape[-1]})")
+    n = members.loop.state.position.shape[1]
+    turns = members.turns
+    return replace(
+        members,
+        loop=replace(members.loop, state=replace(
+            members.loop.state, pairs=jax.tree_util.tree_map(lambda a: a[:size], stacked))),
+        base_state=replace(members.base_state, pairs=jax.tree_util.tree_map(
+            lambda a: a[size:], stacked)),
+        turns=replace(turns, idx=jnp.full(turns.idx.shape[:-1] + (capacity,), n,
+                                          turns.idx.dtype)))
 
 
 def check_precision(config: Config) -> None:
@@ -196,65 +238,6 @@ def check_precision(config: Config) -> None:
                       f": float32 positions limit the force balance to about 1e-3 of the "
                       f"contact force, so relaxations may end at max_steps (flagged); use "
                       f"float64 or force_tolerance >= 1e-3", RuntimeWarning, stacklevel=3)
-
-
-def checkpoint(system, state) -> dict:
-    """The ensemble's evolving state as numpy arrays (see ``results.CHECKPOINT_FIELDS``)."""
-    d = state.dissipation
-    return dict(position=np.asarray(state.position), velocity=np.asarray(state.velocity),
-                angular_velocity=np.asarray(state.angular_velocity),
-                wall_lo=np.asarray(system.walls.lo), wall_hi=np.asarray(system.walls.hi),
-                wall_history=np.asarray(state.wall_history), slip=np.asarray(d.slip),
-                contact_damping=np.asarray(d.contact_damping),
-                global_damping=np.asarray(d.global_damping),
-                pair_idx=np.asarray(state.pairs.idx), pair_history=np.asarray(state.pairs.history))
-
-
-def restore(model, pair_fns, system, state, saved: dict):
-    """Put a checkpoint back into a freshly prepared ensemble of the same configuration.
-
-    Pair lists are rebuilt at the saved positions and the tangential histories carried over
-    by pair key, so the restored ensemble continues as the saved one would have.
-    """
-    if saved is None:
-        raise ConfigError("the results file has no checkpoint to resume from")
-    dtype = state.position.dtype
-    size = state.position.shape[0]
-    if saved["position"].shape != tuple(state.position.shape):
-        raise ConfigError(f"checkpoint holds positions of shape {saved['position'].shape}, "
-                          f"the configuration gives {tuple(state.position.shape)}")
-    walls = replace(system.walls, lo=jnp.asarray(saved["wall_lo"], dtype),
-                    hi=jnp.asarray(saved["wall_hi"], dtype))
-    system = replace(system, walls=walls)
-    systems = [jax.tree_util.tree_map(lambda a, k=k: a[k], system) for k in range(size)]
-    states = []
-    lists = []
-    for k in range(size):
-        x = jnp.asarray(saved["position"][k], dtype)
-        old = PairList(idx=jnp.asarray(saved["pair_idx"][k]),
-                       history=jnp.asarray(saved["pair_history"][k], dtype),
-                       reference_position=x, overflow=jnp.zeros((), bool),
-                       rebuilds=jnp.zeros((), jnp.int32))
-        lists.append(pair_fns.allocate(x, previous=old))
-    from jaxgran.engine import stack_pair_lists
-
-    lists = stack_pair_lists(pair_fns, [jnp.asarray(x, dtype) for x in saved["position"]],
-                             lists)
-    for k in range(size):
-        s = initial_state(model, systems[k], jnp.asarray(saved["position"][k], dtype),
-                          jax.tree_util.tree_map(lambda a, k=k: a[k], lists),
-                          velocity=saved["velocity"][k],
-                          angular_velocity=saved["angular_velocity"][k],
-                          wall_history=saved["wall_history"][k])
-        dissipation = Dissipation(slip=jnp.asarray(saved["slip"][k], dtype),
-                                  contact_damping=jnp.asarray(saved["contact_damping"][k], dtype),
-                                  global_damping=jnp.asarray(saved["global_damping"][k], dtype))
-        states.append(replace(s, dissipation=dissipation))
-    return system, stack(states)
-
-
-def _dtype(config: Config):
-    return jnp.float64 if config.run.precision == "float64" else jnp.float32
 
 
 def _same_run(a: dict, b: dict) -> bool:
@@ -312,7 +295,7 @@ def _merge(before, now: dict) -> dict:
     return {k: np.concatenate([before[k], now[k]]) if now[k].size else before[k] for k in keys}
 
 
-def _write_snapshots(folder, positions, n, rows, packings):
+def _write_snapshots(folder, positions, rows, packings):
     from jaxgran.io.configuration import write_extxyz
 
     folder.mkdir(parents=True, exist_ok=True)

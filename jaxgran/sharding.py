@@ -3,7 +3,7 @@
 An ensemble is a stacked pytree whose every array leaf has the members on axis 0
 (:func:`jaxgran.protocol.ensemble.prepare_ensemble`). Placing those leaves with
 ``NamedSharding(mesh, P("ensemble"))`` is all it takes: every jitted function of jaxgran
-(``verlet_step_batch``, ``fire_relax_batch``, the quasi-static step) then runs each
+(``verlet_step_batch``, ``relax_batch``, the quasi-static step) then runs each
 device's members on that device, and XLA inserts the one cross-device reduction the batch
 needs (the batch-wide rebuild decision, and FIRE's "all members converged" test). There is
 no scheduler of our own.

@@ -232,17 +232,17 @@ def test_jvp_through_a_mini_cycle_matches_finite_differences(sticking):
 def test_replay_reproduces_a_recorded_training_cycle():
     """The recorded displacements replayed as one scan give the run's pressures again, and
     jvp through the whole cycle gives finite derivatives with their events counted."""
-    from jaxgran import runner
+    from jaxgran import build as jgbuild
     from jaxgran.config import Config
     from jaxgran.protocol import cycle_table, run_cycles
     from jaxgran.protocol.ensemble import prepare_ensemble
 
     cfg = Config.from_toml("experiments/quick.toml").replace(
         run={"members": 2, "seed": 4}, packing={"n": 40, "phi": 0.7}, protocol={"n_cycles": 1})
-    packings = runner.build_packings(cfg)
-    model, params = runner.build_model(cfg)
-    protocol = runner.build_protocol(cfg)
-    relaxation, _ = runner.build_relaxation(cfg, model, params, packings)
+    packings = jgbuild.build_packings(cfg)
+    model, params = jgbuild.build_model(cfg)
+    protocol = jgbuild.build_protocol(cfg)
+    relaxation, _ = jgbuild.build_relaxation(cfg, model, params, packings)
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     _, _, rows = run_cycles(model, pair_fns, relaxation, protocol, system, state,
                             overlap=cfg.relax.overlap)

@@ -91,6 +91,37 @@ def test_resume_continues_exactly(straight, tmp_path):
     assert again.header["wall_time_s"] == resumed.header["wall_time_s"]
 
 
+def test_resume_after_any_chunk_is_bit_identical(straight, tmp_path, monkeypatch):
+    """Interrupted right after the third checkpoint (chunks of 300 iterations, a
+    checkpoint after every chunk), resumed: every row and the table equal the
+    uninterrupted run's (chunks of 4000) bit for bit."""
+    import jaxgran.runner as runner_module
+
+    _, whole = straight
+    monkeypatch.setattr(runner_module, "SAVE_EVERY_S", 0.0)
+    real, calls = Results.save, []
+
+    def save_then_stop(self, path):
+        written = real(self, path)
+        calls.append(self.cycles_done)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return written
+
+    monkeypatch.setattr(Results, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        run(TINY, tmp_path, progress=False, chunk_iterations=300)
+    monkeypatch.setattr(Results, "save", real)
+    assert Results.load(tmp_path).cycles_done < 2
+    resumed = run(TINY, tmp_path, progress=False, chunk_iterations=300)
+    assert resumed.header["resumed"]
+    assert set(resumed.rows) == set(whole.rows)
+    for key, value in whole.rows.items():
+        np.testing.assert_array_equal(resumed.rows[key], value, err_msg=key)
+    for key, value in whole.table.items():
+        np.testing.assert_array_equal(resumed.table[key], value, err_msg=key)
+
+
 def test_another_configuration_is_refused(straight):
     out, _ = straight
     with pytest.raises(ConfigError, match="another configuration"):
@@ -151,7 +182,7 @@ def test_float64_needs_x64():
 def test_packings_from_files_and_polydisperse(tmp_path):
     from jaxgran.io.configuration import save_packing
     from jaxgran.io.lammps import write_data
-    from jaxgran.runner import build_packings
+    from jaxgran.build import build_packings
 
     made = build_packings(TINY)
     save_packing(tmp_path / "a.npz", made[0])

@@ -34,7 +34,8 @@ import numpy as np
 from jaxgran import status as st
 from jaxgran._dataclass import pytree_dataclass, replace
 from jaxgran.neighbors import PairListFns
-from jaxgran.protocol.cycle import COMPRESS
+from jaxgran.protocol.training import COMPRESS
+from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch
 from jaxgran.stress import pressure
 
@@ -192,26 +193,27 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
       ``(system, state, output)``, or with ``tangent``
       ``((system, state, output), (d_system, d_state, d_output))``.
     """
-    for _ in range(reallocations):
-        fn = jax.jit(lambda sy, s=state: replay(model, pair_fns, config, sy, s, displacement,
-                                                axis=axis, affine=affine,
-                                                keep_states=keep_states))
+    def call(s):
+        fn = jax.jit(lambda sy: replay(model, pair_fns, config, sy, s, displacement, axis=axis,
+                                       affine=affine, keep_states=keep_states))
         if tangent is None:
-            primal = result = fn(system)
-        else:
-            primal, d = jax.jvp(fn, (system,), (tangent,))
-            result = (primal, d)
-        observed = primal[2][0] if keep_states else primal[2]
-        codes = np.asarray(observed.status)
-        if np.any(codes == st.NON_FINITE):
-            k = int(np.flatnonzero(codes == st.NON_FINITE)[0])
+            out = fn(system)
+            return out, out
+        primal, d = jax.jvp(fn, (system,), (tangent,))
+        return primal, (primal, d)
+
+    def codes(out):
+        observed = out[0][2][0] if keep_states else out[0][2]
+        found = np.asarray(observed.status)
+        if np.any(found == st.NON_FINITE):
+            k = int(np.flatnonzero(found == st.NON_FINITE)[0])
             raise st.NonFiniteError(f"replayed step {k} produced a non-finite state: "
                                     f"{st.ADVICE[st.NON_FINITE]}")
-        if not np.any(codes == st.OVERFLOW):
-            return result
-        state = doubled_room(pair_fns, state)
-    raise st.RelaxationError(f"replay still overflows its pair list after {reallocations} "
-                             f"reallocations")
+        return found
+
+    return engine.with_room(call, state, overflowed=lambda out: bool(np.any(codes(out) == st.OVERFLOW)),
+                     regrow=lambda s, out: doubled_room(pair_fns, s), what="replay",
+                     reallocations=reallocations)[1]
 
 
 def doubled_room(pair_fns, state):
@@ -236,12 +238,11 @@ def with_room(model, pair_fns, config, system, state, displacement, *, axis: int
     """``state`` with a pair capacity that lasts the whole replayed path (host side)."""
     fn = jax.jit(lambda s: replay(model, pair_fns, config, system, s, displacement,
                                   axis=axis, affine=affine)[2].status)
-    for _ in range(reallocations):
-        if not np.any(np.asarray(fn(state)) == st.OVERFLOW):
-            return state
-        state = doubled_room(pair_fns, state)
-    raise st.RelaxationError(f"replay still overflows its pair list after {reallocations} "
-                             f"reallocations")
+    ran = engine.with_room(lambda s: (s, fn(s)), state,
+                    overflowed=lambda out: bool(np.any(np.asarray(out[1]) == st.OVERFLOW)),
+                    regrow=lambda s, out: doubled_room(pair_fns, s), what="replay",
+                    reallocations=reallocations)
+    return ran[0]
 
 
 def system_tangent(system, **directions):

@@ -6,10 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran._dataclass import replace
 from jaxgran.engine import stack_pair_lists
 from jaxgran.integrate import initial_state
+from jaxgran.neighbors import PairList
 from jaxgran.packing import Packing, pair_list_fns
-from jaxgran.state import System
+from jaxgran.state import Dissipation, System
 
 
 def stack(trees):
@@ -48,3 +50,56 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
     states = [initial_state(model, s, x, jax.tree_util.tree_map(lambda a, k=k: a[k], lists))
               for k, (s, x) in enumerate(zip(systems, positions))]
     return pair_fns, stack(systems), stack(states)
+
+
+def state_arrays(system, state) -> dict:
+    """A stacked ensemble's evolving state as numpy arrays (positions, velocities, spins,
+    walls, histories by pair, dissipation): what :func:`restore_state` puts back."""
+    d = state.dissipation
+    return dict(position=np.asarray(state.position), velocity=np.asarray(state.velocity),
+                angular_velocity=np.asarray(state.angular_velocity),
+                wall_lo=np.asarray(system.walls.lo), wall_hi=np.asarray(system.walls.hi),
+                wall_history=np.asarray(state.wall_history), slip=np.asarray(d.slip),
+                contact_damping=np.asarray(d.contact_damping),
+                global_damping=np.asarray(d.global_damping),
+                pair_idx=np.asarray(state.pairs.idx), pair_history=np.asarray(state.pairs.history))
+
+
+def restore_state(model, pair_fns, system, state, saved: dict):
+    """Put :func:`state_arrays` back into a freshly prepared ensemble of the same disks
+    (for instance in another precision or with other relaxation settings).
+
+    Pair lists are rebuilt at the saved positions and the tangential histories carried over
+    by pair key, so the restored ensemble continues as the saved one would have.
+    """
+    dtype = state.position.dtype
+    size = state.position.shape[0]
+    if saved["position"].shape != tuple(state.position.shape):
+        raise ValueError(f"saved positions of shape {saved['position'].shape}, "
+                          f"the configuration gives {tuple(state.position.shape)}")
+    walls = replace(system.walls, lo=jnp.asarray(saved["wall_lo"], dtype),
+                    hi=jnp.asarray(saved["wall_hi"], dtype))
+    system = replace(system, walls=walls)
+    systems = [jax.tree_util.tree_map(lambda a, k=k: a[k], system) for k in range(size)]
+    states = []
+    lists = []
+    for k in range(size):
+        x = jnp.asarray(saved["position"][k], dtype)
+        old = PairList(idx=jnp.asarray(saved["pair_idx"][k]),
+                       history=jnp.asarray(saved["pair_history"][k], dtype),
+                       reference_position=x, overflow=jnp.zeros((), bool),
+                       rebuilds=jnp.zeros((), jnp.int32))
+        lists.append(pair_fns.allocate(x, previous=old))
+    lists = stack_pair_lists(pair_fns, [jnp.asarray(x, dtype) for x in saved["position"]],
+                             lists)
+    for k in range(size):
+        s = initial_state(model, systems[k], jnp.asarray(saved["position"][k], dtype),
+                          jax.tree_util.tree_map(lambda a, k=k: a[k], lists),
+                          velocity=saved["velocity"][k],
+                          angular_velocity=saved["angular_velocity"][k],
+                          wall_history=saved["wall_history"][k])
+        dissipation = Dissipation(slip=jnp.asarray(saved["slip"][k], dtype),
+                                  contact_damping=jnp.asarray(saved["contact_damping"][k], dtype),
+                                  global_damping=jnp.asarray(saved["global_damping"][k], dtype))
+        states.append(replace(s, dissipation=dissipation))
+    return system, stack(states)

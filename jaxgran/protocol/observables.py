@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgran.protocol.cycle import COMPRESS, DECOMPRESS
+from jaxgran.protocol.training import COMPRESS, DECOMPRESS
 
 
 def loop_area(phi: np.ndarray, p: np.ndarray) -> float:

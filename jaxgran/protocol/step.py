@@ -7,13 +7,17 @@ Move the two walls normal to the compression axis symmetrically (inward for a po
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
+import jax.numpy as jnp
 
 from jaxgran._dataclass import replace
 from jaxgran.contact import ContactModel
-from jaxgran.integrate import initial_state
+from jaxgran.integrate import evaluate, initial_state
 from jaxgran.neighbors import PairListFns
-from jaxgran.relax import FireConfig, damped_relax, fire_relax, fire_relax_batch
+from jaxgran.protocol.seam import ProtocolMove
+from jaxgran.relax import method, relax_result
 from jaxgran.state import State, System
 from jaxgran.walls import displace_walls
 
@@ -56,6 +60,30 @@ def prepare_step(model: ContactModel, pair_fns: PairListFns, system: System, sta
     return system, replace(moved, dissipation=state.dissipation)
 
 
+@dataclasses.dataclass(frozen=True)
+class SingleStep:
+    """The protocol of one quasi-static step (the seam of :mod:`jaxgran.protocol.seam`):
+    move the walls by ``params`` (the displacement), relax, stop. A replay runs its steps
+    on the same driver, with the same per-iteration program, as the training run."""
+
+    axis: int = 0
+    affine: bool = False
+
+    def init(self, params, first_cycle):
+        return jnp.zeros((), jnp.int32), params
+
+    def active(self, params, pstate):
+        return jnp.zeros((), bool)
+
+    def apply(self, params, pstate, system, state, displacement):
+        return move_walls(system, state, displacement, axis=self.axis, affine=self.affine)
+
+    def next_move(self, params, pstate, obs):
+        yes, no, zero = jnp.ones((), bool), jnp.zeros((), bool), jnp.zeros((), jnp.int32)
+        return ProtocolMove(accept=yes, record=no, turn=no, landed=no, cycle=zero, leg=zero,
+                            displacement=jnp.zeros_like(params), stop=yes, error=zero), pstate
+
+
 def quasi_static_step(model: ContactModel, pair_fns: PairListFns, config,
                       system: System, state: State, displacement, *, axis: int = 0,
                       affine: bool = False):
@@ -66,17 +94,19 @@ def quasi_static_step(model: ContactModel, pair_fns: PairListFns, config,
       config: a ``FireConfig`` or ``DampedConfig``.
       system, state: one relaxed configuration.
       displacement: () wall displacement of this step (0: relax in place, which converges
-        at once for a relaxed state and is how finished ensemble members idle).
+        at once for a relaxed state).
       axis: compression axis (0 = x, the seed's short side).
       affine: displace the disks affinely with the walls first.
 
     Returns:
       ``(system, result)``: the moved walls and the :class:`~jaxgran.relax.RelaxResult`.
     """
-    system, moved = prepare_step(model, pair_fns, system, state, displacement, axis=axis,
-                                 affine=affine)
-    relax = fire_relax if isinstance(config, FireConfig) else damped_relax
-    return system, relax(model, pair_fns, config, system, moved)
+    add = lambda tree: jax.tree_util.tree_map(lambda x: x[None], tree)  # noqa: E731
+    new_system, result = quasi_static_step_batch(model, pair_fns, config, add(system),
+                                                 add(state), jnp.asarray(displacement)[None],
+                                                 axis=axis, affine=affine)
+    drop = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)  # noqa: E731
+    return drop(new_system), drop(result)
 
 
 def quasi_static_step_batch(model: ContactModel, pair_fns: PairListFns, config,
@@ -84,13 +114,21 @@ def quasi_static_step_batch(model: ContactModel, pair_fns: PairListFns, config,
                             affine: bool = False):
     """:func:`quasi_static_step` over a stacked ensemble (``displacement`` has shape (B,)).
 
-    FIRE runs as :func:`~jaxgran.relax.fire_relax_batch` (one batch-wide rebuild decision
-    per iteration), damped MD as a plain ``vmap``. Same numbers per member as solo steps.
+    The step runs on the in-flight driver (:func:`~jaxgran.protocol.inflight.iterate`,
+    with :class:`SingleStep` as its protocol), the same per-iteration program as a
+    training run, so a replay of a run's displacements retraces it.
     """
-    prepare = jax.vmap(lambda sy, s, d: prepare_step(model, pair_fns, sy, s, d, axis=axis,
-                                                     affine=affine))
-    system, moved = prepare(system, state, displacement)
-    if isinstance(config, FireConfig):
-        return system, fire_relax_batch(model, pair_fns, config, system, moved)
-    return system, jax.vmap(lambda sy, s: damped_relax(model, pair_fns, config, sy, s))(
-        system, moved)
+    from jaxgran.protocol.inflight import init_member, run_to_idle
+
+    relaxer = method(model, config)
+    protocol = SingleStep(axis=axis, affine=affine)
+    displacement = jnp.asarray(displacement, state.position.dtype)
+    members = jax.vmap(lambda d, sy, s: init_member(model, relaxer, protocol, d, sy, s, 0,
+                                                    rows=1, turns=1))(
+        displacement, system, state)
+    members = run_to_idle(model, pair_fns, relaxer, protocol, displacement, members)
+    system, state = members.base_system, members.base_state
+    forces = jax.vmap(lambda sy, s: evaluate(model, sy, s, s.pairs, 0.0))(system, state)
+    result = jax.vmap(lambda sy, s, f, c, i: relax_result(sy, s, f, c, i, config.tolerance))(
+        system, state, forces, members.loop.status, members.loop.iteration)
+    return system, result

@@ -1,4 +1,4 @@
-"""FIRE relaxation of translations and rotations together, under ``lax.while_loop``.
+"""FIRE relaxation of translations and rotations together: start, move and land.
 
 Bitzek et al., PRL 97, 170201 (2006), with the FIRE 2.0 refinements of Guénolé et al.,
 Comput. Mater. Sci. 175, 109584 (2020): a delay before the step grows, a floor on the step,
@@ -18,17 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace, select
-from jaxgran.contact import ContactModel
-from jaxgran.forces import ForceResult
-from jaxgran.integrate import evaluate
-from jaxgran.neighbors import PairListFns
-from jaxgran.relax.convergence import Residual, Tolerance, is_converged, residual
-from jaxgran.state import State, System
-from jaxgran import status as st
+from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.relax.base import RelaxMove, relax_status
+from jaxgran.relax.convergence import Tolerance, residual
+from jaxgran.state import State
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,30 +64,18 @@ class FireConfig:
 
 
 @pytree_dataclass
-class RelaxResult:
-    """Outcome of a relaxation.
+class FireLoop:
+    """Loop state of one FIRE relaxation.
 
     Fields:
-      state: the final state (its velocities are the last ones of the relaxation).
-      forces: force evaluation at the final state without history update.
-      status: () int code (:mod:`jaxgran.status`).
-      iterations: () int, iterations (force evaluations) used.
-      residual: the :class:`Residual` at the end.
-      max_overlap: () largest overlap seen at the last evaluation.
+      state: the current state (forces current).
+      dt, alpha: FIRE's current step and mixing.
+      n_positive, n_negative: consecutive iterations of positive / negative power.
+      iteration: () int, iterations (force evaluations) so far.
+      status: () int code (:mod:`jaxgran.status`), ``RUNNING`` while relaxing.
     """
 
     state: State
-    forces: ForceResult
-    status: jnp.ndarray
-    iterations: jnp.ndarray
-    residual: Residual
-    max_overlap: jnp.ndarray
-
-
-@pytree_dataclass
-class _FireLoop:
-    state: State
-    forces: ForceResult
     dt: jnp.ndarray
     alpha: jnp.ndarray
     n_positive: jnp.ndarray
@@ -101,46 +84,25 @@ class _FireLoop:
     status: jnp.ndarray
 
 
-def _status(state, forces, pairs_overflow, res, tolerance, iteration, give_up):
-    finite = (jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(forces.force))
-              & jnp.all(jnp.isfinite(state.velocity)) & jnp.all(jnp.isfinite(forces.torque)))
-    code = jnp.where(is_converged(res, tolerance), st.CONVERGED, st.RUNNING)
-    code = jnp.where((iteration >= tolerance.max_steps) | give_up, jnp.where(
-        code == st.CONVERGED, code, st.MAX_STEPS), code)
-    code = jnp.where(pairs_overflow, st.OVERFLOW, code)
-    return jnp.where(finite, code, st.NON_FINITE)
-
-
-@pytree_dataclass
-class _FireMove:
-    """The move of one FIRE iteration, before the pair list is updated."""
-
-    loop: _FireLoop
-    position: jnp.ndarray
-    velocity: jnp.ndarray
-    angular_velocity: jnp.ndarray
-    move_velocity: jnp.ndarray
-    move_angular_velocity: jnp.ndarray
-
-
 def _power(model, s):
     p = jnp.sum(s.force * s.velocity)
     return p + jnp.sum(s.torque * s.angular_velocity) if model.friction else p
 
 
-def _fire_start(model, config, system, state) -> _FireLoop:
-    first = evaluate(model, system, state, state.pairs, 0.0)
-    res0 = residual(first, state, system.particles, config.tolerance)
-    code0 = _status(state, first, state.pairs.overflow, res0, config.tolerance,
+def fire_start(model, config, system, state, forces) -> FireLoop:
+    """The loop state of a relaxation from ``state``, given its evaluation ``forces``
+    (at ``dt = 0``: the history untouched)."""
+    res0 = residual(forces, state, system.particles, config.tolerance)
+    code0 = relax_status(state, forces, state.pairs.overflow, res0, config.tolerance,
                     jnp.zeros((), jnp.int32), jnp.zeros((), bool))
     dtype = state.position.dtype
-    return _FireLoop(state=state, forces=first, dt=jnp.asarray(config.dt_start, dtype),
-                     alpha=jnp.asarray(config.alpha_start, dtype),
-                     n_positive=jnp.zeros((), jnp.int32), n_negative=jnp.zeros((), jnp.int32),
-                     iteration=jnp.zeros((), jnp.int32), status=code0)
+    return FireLoop(state=state, dt=jnp.asarray(config.dt_start, dtype),
+                    alpha=jnp.asarray(config.alpha_start, dtype),
+                    n_positive=jnp.zeros((), jnp.int32), n_negative=jnp.zeros((), jnp.int32),
+                    iteration=jnp.zeros((), jnp.int32), status=code0)
 
 
-def _fire_move(model, config, system, loop: _FireLoop) -> _FireMove:
+def fire_move(model, config, system, loop: FireLoop) -> RelaxMove:
     """Step-size control, velocity mixing and the new positions (no list update yet)."""
     particles = system.particles
     mass = particles.mass[:, None]
@@ -175,16 +137,15 @@ def _fire_move(model, config, system, loop: _FireLoop) -> _FireMove:
     move_v = velocity + back * s.velocity
     move_w = omega + back * s.angular_velocity if model.friction else omega
     counters = replace(loop, dt=dt, alpha=alpha, n_positive=n_positive, n_negative=n_negative)
-    return _FireMove(loop=counters, position=s.position + dt * move_v, velocity=velocity,
-                     angular_velocity=omega, move_velocity=move_v, move_angular_velocity=move_w)
+    return RelaxMove(loop=counters, position=s.position + dt * move_v, velocity=velocity,
+                     angular_velocity=omega, move_velocity=move_v, move_angular_velocity=move_w,
+                     dt=dt)
 
 
-def _fire_land(model, config, system, move: _FireMove, pairs) -> _FireLoop:
-    """Forces at the new positions with the updated list; convergence and status."""
-    loop, s, dt = move.loop, move.loop.state, move.loop.dt
-    moving = replace(s, position=move.position, velocity=move.move_velocity,
-                     angular_velocity=move.move_angular_velocity)
-    forces = evaluate(model, system, moving, pairs, dt)
+def fire_land(model, config, system, move: RelaxMove, pairs, forces) -> FireLoop:
+    """Take the evaluation ``forces`` at the moved positions (with the updated ``pairs``):
+    the new state, convergence and status."""
+    loop, s, dt = move.loop, move.loop.state, move.dt
     new = State(
         position=move.position,
         velocity=move.velocity,
@@ -197,68 +158,8 @@ def _fire_land(model, config, system, move: _FireMove, pairs) -> _FireLoop:
     )
     iteration = loop.iteration + 1
     res = residual(forces, new, system.particles, config.tolerance)
-    code = _status(new, forces, pairs.overflow, res, config.tolerance, iteration,
+    code = relax_status(new, forces, pairs.overflow, res, config.tolerance, iteration,
                    loop.n_negative > config.n_negative_max)
-    return replace(loop, state=new, forces=forces, iteration=iteration, status=code)
+    return replace(loop, state=new, iteration=iteration, status=code)
 
 
-def fire_relax(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
-               system: System, state: State) -> RelaxResult:
-    """Relax ``state`` to mechanical equilibrium with FIRE (jit-able).
-
-    For an ensemble use :func:`fire_relax_batch`, which gives the same numbers per member:
-    plain ``vmap`` of this function turns the rebuild ``lax.cond`` into a select that
-    rebuilds every member's list at every iteration.
-
-    Args:
-      model: static contact switches.
-      pair_fns: pair-list factory (rebuilds inside the loop).
-      config: FIRE constants and tolerances.
-      system: params, particles, walls.
-      state: the starting state; its ``force`` and ``torque`` must be current.
-
-    Returns:
-      A :class:`RelaxResult`; check ``status`` (the host driver does).
-    """
-    def body(loop):
-        move = _fire_move(model, config, system, loop)
-        pairs = pair_fns.update(move.position, loop.state.pairs, friction=model.friction)
-        return _fire_land(model, config, system, move, pairs)
-
-    loop = _fire_start(model, config, system, state)
-    loop = jax.lax.while_loop(lambda l: l.status == st.RUNNING, body, loop)
-    return finish(model, system, loop.state, loop.status, loop.iteration, config.tolerance)
-
-
-def fire_relax_batch(model: ContactModel, pair_fns: PairListFns, config: FireConfig,
-                     system: System, state: State) -> RelaxResult:
-    """FIRE over a stacked ensemble with one batch-wide rebuild decision per iteration.
-
-    Each iteration moves every running member (vmapped), rebuilds the lists of the whole
-    batch only if some member needs it (a real ``lax.cond``, outside ``vmap``), then
-    evaluates forces (vmapped). Members that have stopped keep their state. A rebuild a
-    member did not need changes nothing it computes (lists are sorted by pair key), so
-    every member's result equals its solo :func:`fire_relax` run.
-    """
-    running = lambda l: l.status == st.RUNNING  # noqa: E731
-
-    def body(loop):
-        move = jax.vmap(lambda sy, l: _fire_move(model, config, sy, l))(system, loop)
-        pairs = pair_fns.update_batch(move.position, loop.state.pairs,
-                                      friction=model.friction)
-        new = jax.vmap(lambda sy, m, p: _fire_land(model, config, sy, m, p))(
-            system, move, pairs)
-        return select(running(loop), new, loop)
-
-    loop = jax.vmap(lambda sy, s: _fire_start(model, config, sy, s))(system, state)
-    loop = jax.lax.while_loop(lambda l: jnp.any(running(l)), body, loop)
-    return jax.vmap(lambda sy, s, c, i: finish(model, sy, s, c, i, config.tolerance))(
-        system, loop.state, loop.status, loop.iteration)
-
-
-def finish(model, system, state, code, iterations, tolerance) -> RelaxResult:
-    """Evaluate the final state once more (dt = 0: history untouched) and package it."""
-    forces = evaluate(model, system, state, state.pairs, 0.0)
-    res = residual(forces, state, system.particles, tolerance)
-    return RelaxResult(state=state, forces=forces, status=code, iterations=iterations,
-                       residual=res, max_overlap=forces.max_overlap)

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import jaxgran as jg  # noqa: E402
 from jaxgran._dataclass import replace  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
-from jaxgran.relax import fire_relax_batch  # noqa: E402
+from jaxgran.relax import relax_batch  # noqa: E402
 from jaxgran.sharding import ensemble_mesh, shard_ensemble  # noqa: E402
 
 MEMBERS, N, STEPS = 4, 60, 600
@@ -40,7 +40,7 @@ def main():
 
     bound = jg.critical_time_step(model, params, jg.make_particles(packings[0].radius), 0.05)
     config = jg.FireConfig(dt_start=0.05 * bound, dt_max=0.3 * bound)
-    relax = jax.jit(lambda sy, st: fire_relax_batch(model, pair_fns, config, sy, st))
+    relax = jax.jit(lambda sy, st: relax_batch(model, pair_fns, config, sy, st))
 
     one = (md(system, state), relax(system, state))
     mesh = ensemble_mesh()

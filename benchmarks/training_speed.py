@@ -1,0 +1,161 @@
+"""Time to a trained loop: jaxgran's in-flight driver against LAMMPS, in one run (issue 12).
+
+For ``--members`` packings of ``--n`` disks from the same loose starts, both codes run the
+same cyclic protocol (affine wall steps of 2e-4, undo-and-halve landing on P_max, loose-step
+doubling, slip reset to mu F_n) to the same equilibrium tolerance (residual force
+<= 1e-4 P_max, kinetic energy per disk <= 1e-6 P_max x 0.005; jaxgran also accepts the
+relative criteria at the same level), and the script prints
+
+* the wall time of cycle 1 from the loose start, and of cycles 2..``--cycles`` from the
+  trained state (jaxgran: a run of one cycle, then the same run extended from its
+  checkpoint, each with its compilation; LAMMPS: two serial worker processes, each cycle's
+  time from the workers' own clocks, so the split is cycle 1 against the rest);
+* the ratios LAMMPS / jaxgran;
+* jaxgran's iterations per relaxation (mean, median, max) and its idle fraction (force
+  evaluations spent on members that had finished, over all);
+* A_n and Phi_n(P_max) of both codes (ensemble mean +- standard error), which must agree
+  for a ratio to count.
+
+Regimes (``--regime``): ``kind`` (P_max = 2, gamma_n' = 50, gamma_t' = 25, frictionless
+walls: the regime of ``compare_lammps.py --part cycle``) and ``damped`` (P_max = 10,
+gamma_n' = gamma_t' = 2000, mu_wall = 0.1: close to a LAMMPS user's input).
+
+Usage::
+
+    python benchmarks/training_speed.py --members 10 --n 256 --cycles 5 --regime kind
+    python benchmarks/training_speed.py --regime damped --method damped --no-lammps
+
+Reduced units: length = small-disk diameter, mass = disk mass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+import jaxgran as jg  # noqa: E402
+from jaxgran.build import build_packings  # noqa: E402
+
+REGIMES = {
+    "kind": dict(contact=dict(gamma_n=50.0, gamma_t=25.0, mu_wall=0.0), p_max=2.0),
+    "damped": dict(contact=dict(gamma_n=2000.0, gamma_t=2000.0, mu_wall=0.1), p_max=10.0),
+}
+
+
+def configuration(args) -> jg.Config:
+    regime = REGIMES[args.regime]
+    relax = dict(method=args.method)
+    if args.dt is not None:
+        relax["dt"] = args.dt
+    if args.global_damping is not None:
+        relax["global_damping"] = args.global_damping
+    return jg.Config.from_dict(dict(
+        run=dict(name=f"speed_{args.regime}", members=args.members, seed=0),
+        packing=dict(n=args.n, phi=0.78),
+        contact=dict(k_n=1e5, k_t=1e5 * 2 / 7, mu=args.mu, reset_ratio=1.0,
+                     **regime["contact"]),
+        protocol=dict(p_max=regime["p_max"], strain_step=2e-4, n_cycles=1),
+        relax=relax, output=dict(snapshots=False, figures=False)))
+
+
+def mean_se(x) -> str:
+    x = np.asarray(x, float)
+    return f"{np.mean(x):.4e} +- {np.std(x, ddof=1) / np.sqrt(x.size):.1e}"
+
+
+def jaxgran_part(config, cycles):
+    out = tempfile.mkdtemp(prefix="training_speed_")
+    t = time.perf_counter()
+    jg.run(config, out, progress=False)
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    results = jg.run(config.replace(protocol={"n_cycles": cycles}), out, progress=False)
+    rest = time.perf_counter() - t
+    h, rows = results.header, results.rows
+    evaluations, idle = np.array(h["evaluations"]), np.array(h["idle_evaluations"])
+    it = rows["iterations"]
+    return dict(first_s=first, rest_s=rest, iterations_mean=float(it.mean()),
+                iterations_median=float(np.median(it)), iterations_max=int(it.max()),
+                relaxations=int(it.size), not_converged=h["not_converged"],
+                idle_fraction=float(idle.sum() / evaluations.sum()),
+                evaluations=int(evaluations.sum()),
+                area=results.table["area"].tolist(), phi=results.table["phi_max"].tolist())
+
+
+def lammps_part(config, packings, cycles):
+    from lammps_cycle import run_lammps_cycles
+
+    c, p = config.contact, config.protocol
+    results, wall = run_lammps_cycles(
+        packings, processes=2, k_n=c.k_n, k_t=c.k_t, gamma_n=c.gamma_n, gamma_t=c.gamma_t,
+        mu=c.mu, mu_wall=c.mu_wall, p_max=p.p_max, strain_step=p.strain_step,
+        n_cycles=cycles)
+    ends = np.array([r["cycle_end_s"] for r in results])  # (members, cycles), own clocks
+    return dict(wall_s=wall, first_s=float(ends[:, 0].sum() / 2),
+                rest_s=float((ends[:, -1] - ends[:, 0]).sum() / 2),
+                md_steps=[int(r["total_md_steps"]) for r in results],
+                converged=all(bool(np.all(r["converged"])) for r in results),
+                area=np.array([r["cycle_area"] for r in results]).tolist(),
+                phi=np.array([r["cycle_phi_at_pmax"] for r in results]).tolist())
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--members", type=int, default=10)
+    parser.add_argument("--n", type=int, default=256)
+    parser.add_argument("--cycles", type=int, default=5)
+    parser.add_argument("--regime", choices=sorted(REGIMES), default="kind")
+    parser.add_argument("--method", choices=["fire", "damped"], default="fire")
+    parser.add_argument("--dt", type=float, default=None, help="[relax].dt (of the bound)")
+    parser.add_argument("--global-damping", type=float, default=None)
+    parser.add_argument("--mu", type=float, default=0.1)
+    parser.add_argument("--no-lammps", action="store_true")
+    parser.add_argument("--json", help="also write the figures to this file")
+    args = parser.parse_args()
+    config = configuration(args)
+    print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
+          f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "
+          f"jaxgran relaxation {args.method}", flush=True)
+    figures = dict(args=vars(args), jaxgran=jaxgran_part(config, args.cycles))
+    j = figures["jaxgran"]
+    print(f"  jaxgran: cycle 1 {j['first_s']:.1f} s, cycles 2-{args.cycles} {j['rest_s']:.1f} s "
+          f"(compile included in each); iterations per relaxation mean "
+          f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "
+          f"{j['iterations_max']}; idle fraction {j['idle_fraction']:.3f}; "
+          f"{j['not_converged']} of {j['relaxations']} not converged", flush=True)
+    if not args.no_lammps:
+        figures["lammps"] = lammps_part(config, build_packings(config), args.cycles)
+        lm = figures["lammps"]
+        print(f"  LAMMPS:  cycle 1 {lm['first_s']:.1f} s, cycles 2-{args.cycles} "
+              f"{lm['rest_s']:.1f} s (2 processes; wall {lm['wall_s']:.1f} s; all converged: "
+              f"{lm['converged']})")
+        print(f"  ratio LAMMPS / jaxgran: cycle 1 {lm['first_s'] / j['first_s']:.2f}, "
+              f"trained cycles {lm['rest_s'] / j['rest_s']:.2f}")
+    for n in range(args.cycles):
+        line = (f"  n = {n + 1}: A_n jaxgran {mean_se(np.array(j['area'])[:, n])}, "
+                f"Phi_n(P_max) {mean_se(np.array(j['phi'])[:, n])}")
+        if "lammps" in figures:
+            lm = figures["lammps"]
+            line += (f" | LAMMPS {mean_se(np.array(lm['area'])[:, n])}, "
+                     f"{mean_se(np.array(lm['phi'])[:, n])}")
+        print(line)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(figures, fh, indent=1, default=float)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,129 @@
+"""``build(config)``: one place that assembles a run from a :class:`~jaxgran.config.Config`.
+
+The runner, the experiments and the benchmarks all call it, so a TOML section is the one
+source of every number: the packings, the contact law, the relaxation, the protocol and
+its params, the pair lists, and the stacked system and state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran.config import Config
+from jaxgran.contact import ContactModel, contact_params
+from jaxgran.integrate import critical_time_step
+from jaxgran.packing import Packing, random_packing
+from jaxgran.particles import make_particles
+from jaxgran.protocol.cycle import build_training
+from jaxgran.protocol.ensemble import prepare_ensemble
+from jaxgran.protocol.training import LoadingProtocol
+from jaxgran.relax import DampedConfig, FireConfig, Tolerance
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """Everything a training run needs, built from one configuration.
+
+    Attributes:
+      config: the configuration.
+      packings: the starting configurations (host).
+      model, params: the contact law and its leaves.
+      relaxation: the ``FireConfig`` or ``DampedConfig``; ``bound`` the Verlet bound it
+        was scaled from.
+      loading: the ``[protocol]`` section; ``protocol`` and ``protocol_params`` the cyclic
+        training on the seam and its stacked leaves.
+      pair_fns, system, state: the stacked ensemble.
+    """
+
+    config: Config
+    packings: list
+    model: ContactModel
+    params: object
+    relaxation: object
+    bound: float
+    loading: LoadingProtocol
+    protocol: object
+    protocol_params: object
+    pair_fns: object
+    system: object
+    state: object
+
+    @property
+    def dtype(self):
+        return dtype_of(self.config)
+
+
+def dtype_of(config: Config):
+    return jnp.float64 if config.run.precision == "float64" else jnp.float32
+
+
+def build(config: Config, packings: list | None = None) -> Run:
+    """Assemble the run of ``config`` (``packings``: use these instead of building them)."""
+    packings = build_packings(config) if packings is None else packings
+    model, params = build_model(config)
+    relaxation, bound = build_relaxation(config, model, params, packings)
+    pair_fns, system, state = prepare_ensemble(model, params, packings,
+                                               dtype=dtype_of(config), skin=config.run.skin)
+    loading = config.protocol
+    lengths = np.stack([np.asarray(p.hi - p.lo, float) for p in packings])
+    protocol, protocol_params = build_training(loading, lengths, dtype_of(config))
+    return Run(config=config, packings=packings, model=model, params=params,
+               relaxation=relaxation, bound=bound, loading=loading, protocol=protocol,
+               protocol_params=protocol_params, pair_fns=pair_fns, system=system,
+               state=state)
+
+
+def build_packings(config: Config) -> list[Packing]:
+    """The starting configurations: random (seeded) or loaded from ``[packing].files``."""
+    pk = config.packing
+    if pk.files:
+        from jaxgran.io.configuration import load_packing
+
+        return [load_packing(f) for f in pk.files]
+    radius = None
+    if pk.dispersity == "polydisperse":
+        from jaxgran.packing import polydisperse_radii
+
+        radius = polydisperse_radii(pk.n, pk.diameters)
+    return [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect, seed=config.run.seed + k,
+                           size_ratio=pk.size_ratio, radius=radius)
+            for k in range(config.run.members)]
+
+
+def build_model(config: Config):
+    """``(model, params)`` of the ``[contact]`` section in the run's precision."""
+    c = config.contact
+    model = ContactModel(normal=c.normal, friction=c.friction)
+    params = contact_params(k_n=c.k_n, k_t=c.k_t if c.friction else 0.0, gamma_n=c.gamma_n,
+                            gamma_t=c.gamma_t if c.friction else 0.0, mu=c.mu,
+                            mu_wall=c.mu_wall, reset_ratio=c.reset_ratio,
+                            dtype=dtype_of(config))
+    return model, params
+
+
+def build_protocol(config: Config) -> LoadingProtocol:
+    """The loading: the ``[protocol]`` section itself."""
+    return config.protocol
+
+
+def build_relaxation(config: Config, model, params, packings):
+    """The FIRE or damped-MD configuration and the Verlet bound it was scaled from."""
+    r, p_max = config.relax, config.protocol.p_max
+    particles = make_particles(np.concatenate([q.radius for q in packings]),
+                               np.concatenate([q.mass for q in packings]))
+    bound = critical_time_step(model, params, particles, r.overlap)
+    # The absolute criteria are on the scale of the loading (a contact force of P_max times
+    # a small diameter, its elastic energy ~ that force times the overlap), so that the
+    # loose states near P = 0 are judged as strictly as the loaded ones, not infinitely so.
+    tolerance = Tolerance(force_tolerance=r.force_tolerance,
+                          kinetic_tolerance=r.kinetic_tolerance,
+                          absolute_force=r.absolute_force * p_max,
+                          energy_floor=r.kinetic_tolerance * p_max * r.overlap,
+                          max_steps=r.max_steps)
+    dt = r.dt * bound
+    if r.method == "fire":
+        return FireConfig(dt_start=dt / 6, dt_max=dt, tolerance=tolerance), bound
+    return DampedConfig(dt=dt, global_damping=r.global_damping, tolerance=tolerance), bound

@@ -1,0 +1,202 @@
+"""The host loop of the in-flight driver: compile, run a chunk, reallocate and replay,
+read the members' buffers, turn errors into exceptions.
+
+Everything on the device is :mod:`jaxgran.protocol.inflight`; this module only moves
+chunks along. A chunk whose pair list overflowed is redone from its input with larger
+lists (:func:`jaxgran.engine.with_room`), which gives the same numbers as a run with ample
+buffers. After each chunk the caller's ``on_chunk`` sees the members and what they
+recorded (the place to checkpoint: the members are the complete state of the run, so a
+run resumed from them continues bit for bit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran import status as st
+from jaxgran._dataclass import replace
+from jaxgran.engine import stack_pair_lists, with_room
+from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.protocol.inflight import IDLE, Member, init_member, run_chunk
+from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
+from jaxgran.relax import method
+
+ROW_CAPACITY = 256
+TURN_CAPACITY = 4
+CHUNK_ITERATIONS = 4000
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_chunk(model, pair_fns, relax_config, protocol):
+    return jax.jit(functools.partial(run_chunk, model, pair_fns, method(model, relax_config),
+                                     protocol))
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_start(model, relax_config, protocol, rows, turns):
+    relaxer = method(model, relax_config)
+    return jax.jit(jax.vmap(lambda p, sy, s, c: init_member(
+        model, relaxer, protocol, p, sy, s, c, rows=rows, turns=turns)))
+
+
+def start_members(model, relax_config, protocol, params, system, state, first_cycle, *,
+                  rows: int = ROW_CAPACITY, turns: int = TURN_CAPACITY) -> Member:
+    """Stacked members ready to run from ``system, state`` (see ``init_member``)."""
+    size = state.position.shape[0]
+    cycles = jnp.broadcast_to(jnp.asarray(first_cycle, jnp.int32), (size,))
+    return _compiled_start(model, relax_config, protocol, int(rows), int(turns))(
+        params, system, state, cycles)
+
+
+@dataclasses.dataclass
+class ChunkRecord:
+    """What the members recorded in one chunk (host arrays).
+
+    Attributes:
+      rows: dict of arrays with a leading row axis (the :class:`~jaxgran.protocol.inflight.Row`
+        fields plus ``member``), each member's rows in order.
+      turns: list of ``(member, cycle, leg, contact_keys, position, lo, hi)``.
+    """
+
+    rows: dict
+    turns: list
+
+
+def read_chunk(members: Member, radius) -> ChunkRecord:
+    """The rows and turning points the members wrote in their last chunk."""
+    counts = np.asarray(members.row_count)
+    fields = {f.name: np.asarray(getattr(members.rows, f.name))
+              for f in dataclasses.fields(members.rows)}
+    rows = {name: np.concatenate([v[k, :counts[k]] for k in range(counts.size)])
+            for name, v in fields.items()}
+    rows["member"] = np.repeat(np.arange(counts.size), counts)
+    turns = []
+    t = members.turns
+    cycle, leg, pos, lo, hi, idx = (np.asarray(a) for a in (t.cycle, t.leg, t.position, t.lo,
+                                                          t.hi, t.idx))
+    for k, count in enumerate(np.asarray(members.turn_count)):
+        for i in range(int(count)):
+            turns.append((k, int(cycle[k, i]), int(leg[k, i]),
+                          contact_keys(pos[k, i], radius[k], idx[k, i]), pos[k, i], lo[k, i],
+                          hi[k, i]))
+    return ChunkRecord(rows=rows, turns=turns)
+
+
+def contact_keys(position, radius, idx) -> np.ndarray:
+    """Sorted pair keys i * N + j of the disk–disk contacts of one configuration."""
+    n = position.shape[0]
+    i, j = idx
+    valid = i < n
+    i, j = i[valid], j[valid]
+    gap = np.linalg.norm(position[i] - position[j], axis=1) - radius[i] - radius[j]
+    touching = gap < 0
+    return np.sort(i[touching].astype(np.int64) * n + j[touching])
+
+
+def _overflowed(chunk) -> bool:
+    m = chunk.members
+    return bool(np.any(np.asarray(m.loop.state.pairs.overflow))
+                or np.any(np.asarray(m.base_state.pairs.overflow)))
+
+
+def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -> Member:
+    """``members`` with lists doubled in whichever buffer overflowed in ``overflowed``
+    (histories carried over by pair key); both of a member's lists share one capacity."""
+    lists = [overflowed.loop.state.pairs, overflowed.base_state.pairs]
+    capacity, cells = PairListFns.capacities(members.loop.state.pairs)
+    codes = np.concatenate([np.asarray(p.neighbors.error.code).ravel() for p in lists])
+    flags = np.concatenate([np.asarray(p.overflow).ravel() for p in lists])
+    from jax_md import partition
+
+    if np.any(flags & ((codes & partition.PEC.NEIGHBOR_LIST_OVERFLOW) != 0)):
+        capacity *= 2
+    if np.any(flags & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
+        cells *= 2
+    size = members.phase.shape[0]
+    states = [members.loop.state, members.base_state]
+    positions, grown = [], []
+    for s in states:
+        for k in range(size):
+            x = s.position[k]
+            previous = jax.tree_util.tree_map(lambda a, k=k: a[k], s.pairs)
+            positions.append(x)
+            grown.append(pair_fns.allocate(x, previous=previous, min_capacity=capacity,
+                                           min_cell_capacity=cells,
+                                           history_dtype=previous.history.dtype))
+    stacked = stack_pair_lists(pair_fns, positions, grown)
+    loop_pairs = jax.tree_util.tree_map(lambda a: a[:size], stacked)
+    base_pairs = jax.tree_util.tree_map(lambda a: a[size:], stacked)
+    n = members.loop.state.position.shape[1]
+    turns = members.turns
+    idx = jnp.full(turns.idx.shape[:-1] + (loop_pairs.idx.shape[-1],), n, turns.idx.dtype)
+    return replace(members,
+                   loop=replace(members.loop, state=replace(members.loop.state,
+                                                            pairs=loop_pairs)),
+                   base_state=replace(members.base_state, pairs=base_pairs),
+                   turns=replace(turns, idx=idx))
+
+
+def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
+          chunk_iterations: int = CHUNK_ITERATIONS, on_chunk=None) -> Member:
+    """Run the members until every one is idle.
+
+    Args:
+      model, pair_fns, relax_config: contact law, pair lists, relaxation method.
+      protocol: a protocol of :mod:`jaxgran.protocol.seam`; ``params`` its stacked leaves.
+      members: from :func:`start_members` (or a checkpoint of them).
+      chunk_iterations: iterations per compiled chunk (progress and checkpoints happen
+        between chunks; the physics does not depend on it).
+      on_chunk: ``on_chunk(members, record)`` after every chunk (:class:`ChunkRecord`).
+
+    Returns:
+      The members at the end.
+
+    Raises:
+      NonFiniteError: a relaxation produced a NaN or infinity (after ``on_chunk`` has
+        seen the chunk, so the finished work can be saved).
+      Exception: a protocol's own error (``protocol.error``).
+    """
+    fn = _compiled_chunk(model, pair_fns, relax_config, protocol)
+    steps = jnp.asarray(chunk_iterations, jnp.int32)
+    radius = np.asarray(members.system.particles.radius)
+    while True:
+        chunk = with_room(lambda m: fn(params, m, steps), members, overflowed=_overflowed,
+                          regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
+                          what="the training run")
+        members = chunk.members
+        if on_chunk is not None:
+            on_chunk(members, read_chunk(members, radius))
+        _raise_errors(protocol, params, members, relax_config)
+        if not np.any(np.asarray(members.phase) != IDLE):
+            return members
+
+
+def _raise_errors(protocol, params, members: Member, relax_config):
+    errors = np.asarray(members.error)
+    bad = np.flatnonzero(errors != NO_ERROR)
+    if not bad.size:
+        return
+    k = int(bad[0])
+    pick = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[k], tree)  # noqa: E731
+    pstate, last = pick(members.pstate), pick(members.last)
+    if errors[k] == NON_FINITE:
+        dt = getattr(relax_config, "dt_max", getattr(relax_config, "dt", np.nan))
+        where = (f"state of member {k} in cycle {int(getattr(pstate, 'cycle', -1)) + 1}, "
+                 f"leg {int(getattr(pstate, 'leg', -1))}")
+        raise st.NonFiniteError(st.non_finite_message(where, int(last.iterations),
+                                                      float("nan"), float(dt)))
+    raise protocol.error(int(errors[k]), k, pick(params), pstate, last)
+
+
+def member_states(members: Member):
+    """The last accepted ``(system, state)`` of every member (stacked)."""
+    return members.base_system, members.base_state
+
+
+__all__ = ["ChunkRecord", "PairList", "contact_keys", "drive", "member_states", "read_chunk",
+           "regrow_members", "start_members"]

@@ -1,0 +1,305 @@
+"""The in-flight ensemble driver: every member runs its own protocol clock on the device.
+
+One compiled ``lax.while_loop`` advances every member by one iteration at a time, and each
+iteration is one force evaluation per member:
+
+* a member that is relaxing does one iteration of its relaxation method (FIRE or damped
+  MD, :mod:`jaxgran.relax.base`);
+* a member whose relaxation has stopped is evaluated once more at ``dt = 0`` (the
+  relaxed state's forces, as :func:`~jaxgran.relax.finish` does), and in the same
+  iteration its protocol judges the state, the driver writes its row (and its turning
+  point) into the member's own buffer, undoes a rejected step, and takes the next move;
+* a member with a move pending carries it out (``protocol.apply``) and evaluates the
+  moved configuration: the first evaluation of its next relaxation.
+
+No member waits for another: the only batch-wide decisions are the pair-list rebuild
+(taken once for the batch, which changes nothing a member computes: slots are sorted by
+pair key) and whether any member needs the rarer protocol work this iteration (a real
+``lax.cond``, which skips it on most iterations). Members that have finished idle.
+
+The loop runs in chunks (at most ``max_iterations``; it also stops when a member's row or
+turning-point buffer is full, a list overflowed or a member reported an error) and returns
+to the host, which reads the buffers, checkpoints, and reallocates on overflow
+(:mod:`jaxgran.protocol.drive`). The per-member step is the same arithmetic as
+:func:`~jaxgran.protocol.quasi_static_step`, so a replay of the recorded displacements
+(:mod:`jaxgran.gradients.forward`) retraces the path.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxgran._dataclass import pytree_dataclass, replace, select
+from jaxgran.forces import compute_forces
+from jaxgran.integrate import evaluate
+from jaxgran.protocol.seam import NO_ERROR, Observation
+from jaxgran.relax import relax_result
+from jaxgran.state import State, System
+from jaxgran.stress import pressure
+from jaxgran import status as st
+
+MOVE, RELAX, FINISH, IDLE = 0, 1, 2, 3
+PHASES = ("move", "relax", "finish", "idle")
+
+
+@pytree_dataclass
+class Row:
+    """One accepted quasi-static step of one member (units: reduced).
+
+    Fields: ``cycle, leg`` (from 0), ``landed`` (the row at P_max), ``phi``, ``pressure``,
+    ``stress`` (2, 2), ``wall_force`` (4, 2), ``contacts, wall_contacts, sliding``,
+    ``normal_energy, tangential_energy``, the cumulative dissipation ``slip,
+    contact_damping, global_damping``, the relaxation's ``iterations`` and ``status``, and
+    the step's inward wall ``displacement`` (0 on step 0).
+    """
+
+    cycle: jnp.ndarray
+    leg: jnp.ndarray
+    landed: jnp.ndarray
+    phi: jnp.ndarray
+    pressure: jnp.ndarray
+    stress: jnp.ndarray
+    wall_force: jnp.ndarray
+    contacts: jnp.ndarray
+    wall_contacts: jnp.ndarray
+    sliding: jnp.ndarray
+    normal_energy: jnp.ndarray
+    tangential_energy: jnp.ndarray
+    slip: jnp.ndarray
+    contact_damping: jnp.ndarray
+    global_damping: jnp.ndarray
+    iterations: jnp.ndarray
+    status: jnp.ndarray
+    displacement: jnp.ndarray
+
+
+@pytree_dataclass
+class Turn:
+    """A turning point: ``cycle, leg``, ``position`` (N, 2), walls ``lo, hi`` (2,) and the
+    pair list ``idx`` (2, C) there (the contacts are read from it on the host)."""
+
+    cycle: jnp.ndarray
+    leg: jnp.ndarray
+    position: jnp.ndarray
+    lo: jnp.ndarray
+    hi: jnp.ndarray
+    idx: jnp.ndarray
+
+
+@pytree_dataclass
+class Member:
+    """The whole in-flight state of one member.
+
+    Fields:
+      system: the walls (and params, particles) of the current step.
+      loop: the relaxation's loop state (``loop.state`` is the current configuration).
+      base_system, base_state: the last accepted relaxed configuration (a rejected step
+        returns here).
+      phase: () MOVE, RELAX, FINISH or IDLE.
+      displacement: () the current (or pending) step's move.
+      pstate: the protocol's state.
+      error: () the protocol's error code (0: none).
+      last: the :class:`~jaxgran.protocol.seam.Observation` of the last relaxed state.
+      rows, row_count: (R, ...) row buffer of this chunk and its fill.
+      turns, turn_count: (T, ...) turning-point buffer of this chunk and its fill.
+      evaluations, idle_evaluations: () force evaluations so far, and those spent idle.
+      relaxations: () relaxations finished so far.
+    """
+
+    system: System
+    loop: object
+    base_system: System
+    base_state: State
+    phase: jnp.ndarray
+    displacement: jnp.ndarray
+    pstate: object
+    error: jnp.ndarray
+    last: Observation
+    rows: Row
+    row_count: jnp.ndarray
+    turns: Turn
+    turn_count: jnp.ndarray
+    evaluations: jnp.ndarray
+    idle_evaluations: jnp.ndarray
+    relaxations: jnp.ndarray
+
+
+@pytree_dataclass
+class Chunk:
+    """Carry of the chunk loop: the stacked ``members`` and the chunk's ``iteration``."""
+
+    members: Member
+    iteration: jnp.ndarray
+
+
+def _phi(system):
+    return jnp.pi * jnp.sum(system.particles.radius**2) / system.walls.area
+
+
+def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
+                rows: int, turns: int) -> Member:
+    """A member ready to start: step 0 (relax the start in place) when ``first_cycle`` is
+    0, else the first compression step from ``state`` (the end of a finished cycle)."""
+    forces = evaluate(model, system, state, state.pairs, 0.0)
+    state = replace(state, force=forces.force, torque=forces.torque)
+    loop = relaxer.start(system, state, forces)
+    pstate, displacement = protocol.init(params, first_cycle)
+    dtype = state.position.dtype
+    zero = jnp.zeros((), dtype)
+    obs = Observation(pressure=pressure(forces.stress), phi=_phi(system),
+                      status=jnp.asarray(st.RUNNING, jnp.int32), iterations=jnp.zeros((), jnp.int32))
+    row = _row(system, relax_result(system, state, forces, loop.status, loop.iteration,
+                                    relaxer.config.tolerance), obs, pstate_cycle_leg=(
+        jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)), landed=jnp.zeros((), bool),
+        displacement=zero)
+    turn = _turn(state, system, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    buffer = lambda x, size: jnp.zeros((size,) + x.shape, x.dtype)  # noqa: E731
+    return Member(system=system, loop=loop, base_system=system, base_state=state,
+                  phase=jnp.asarray(MOVE, jnp.int32),
+                  displacement=jnp.asarray(displacement, dtype),
+                  pstate=pstate, error=jnp.asarray(NO_ERROR, jnp.int32), last=obs,
+                  rows=jax.tree_util.tree_map(lambda x: buffer(x, rows), row),
+                  row_count=jnp.zeros((), jnp.int32),
+                  turns=jax.tree_util.tree_map(lambda x: buffer(x, turns), turn),
+                  turn_count=jnp.zeros((), jnp.int32),
+                  evaluations=jnp.zeros((), jnp.int64 if jax.config.jax_enable_x64
+                                        else jnp.int32),
+                  idle_evaluations=jnp.zeros((), jnp.int64 if jax.config.jax_enable_x64
+                                             else jnp.int32),
+                  relaxations=jnp.zeros((), jnp.int32))
+
+
+def _row(system, result, obs, *, pstate_cycle_leg, landed, displacement) -> Row:
+    f, d = result.forces, result.state.dissipation
+    cycle, leg = pstate_cycle_leg
+    return Row(cycle=cycle.astype(jnp.int32), leg=leg.astype(jnp.int32), landed=landed,
+               phi=obs.phi, pressure=obs.pressure, stress=f.stress, wall_force=f.wall_force,
+               contacts=f.num_contacts.astype(jnp.int32),
+               wall_contacts=f.num_wall_contacts.astype(jnp.int32),
+               sliding=f.num_sliding.astype(jnp.int32), normal_energy=f.normal_energy,
+               tangential_energy=f.tangential_energy, slip=d.slip,
+               contact_damping=d.contact_damping, global_damping=d.global_damping,
+               iterations=result.iterations.astype(jnp.int32),
+               status=result.status.astype(jnp.int32), displacement=displacement)
+
+
+def _turn(state, system, cycle, leg) -> Turn:
+    return Turn(cycle=cycle.astype(jnp.int32), leg=leg.astype(jnp.int32),
+                position=state.position, lo=system.walls.lo, hi=system.walls.hi,
+                idx=state.pairs.idx)
+
+
+def _write(buffer, count, value, mask):
+    """``buffer[count] = value`` where ``mask`` (an index past the end is dropped)."""
+    size = jax.tree_util.tree_leaves(buffer)[0].shape[0]
+    index = jnp.where(mask, count, size)
+    return jax.tree_util.tree_map(lambda b, v: b.at[index].set(v, mode="drop"), buffer, value)
+
+
+def _finish_one(relaxer, protocol, params, m: Member, forces, finishing) -> Member:
+    """Judge a member's relaxed state (``forces``: its dt = 0 evaluation) and take the
+    protocol's next move; a member that is not ``finishing`` is returned unchanged."""
+    state = m.loop.state
+    result = relax_result(m.system, state, forces, m.loop.status, m.loop.iteration,
+                          relaxer.config.tolerance)
+    obs = Observation(pressure=pressure(forces.stress), phi=_phi(m.system),
+                      status=m.loop.status, iterations=m.loop.iteration)
+    move, pstate = protocol.next_move(params, m.pstate, obs)
+    ok = finishing
+    failed = move.error != NO_ERROR
+    accept = ok & move.accept & ~failed
+    record = ok & move.record & ~failed
+    turn = record & move.turn
+    row = _row(m.system, result, obs, pstate_cycle_leg=(move.cycle, move.leg),
+               landed=move.landed, displacement=m.displacement)
+    base_state = select(accept, state, m.base_state)
+    base_system = select(accept, m.system, m.base_system)
+    return replace(
+        m,
+        system=select(ok, base_system, m.system),
+        loop=select(ok, replace(m.loop, state=base_state), m.loop),
+        base_system=base_system, base_state=base_state,
+        phase=jnp.where(ok, jnp.where(move.stop | failed, IDLE, MOVE), m.phase),
+        displacement=jnp.where(ok, move.displacement, m.displacement),
+        pstate=select(ok, pstate, m.pstate),
+        error=jnp.where(ok & failed, move.error, m.error),
+        last=select(ok, obs, m.last),
+        rows=_write(m.rows, m.row_count, row, record), row_count=m.row_count + record,
+        turns=_write(m.turns, m.turn_count, _turn(state, m.system, move.cycle, move.leg),
+                     turn),
+        turn_count=m.turn_count + turn,
+        relaxations=m.relaxations + ok)
+
+
+def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
+    """One iteration of every (stacked) member: one force evaluation each."""
+    moving, relaxing = m.phase == MOVE, m.phase == RELAX
+    finishing, idle = m.phase == FINISH, m.phase == IDLE
+    state = m.loop.state
+    relax_move = jax.vmap(relaxer.move)(m.system, m.loop)
+    step_system, step_position = jax.lax.cond(
+        jnp.any(moving),
+        lambda _: jax.vmap(protocol.apply)(params, m.pstate, m.system, state, m.displacement),
+        lambda _: (m.system, state.position), None)
+    system = select(moving, step_system, m.system)
+    position = select(relaxing, relax_move.position, select(moving, step_position,
+                                                              state.position))
+    velocity = select(relaxing, relax_move.move_velocity, state.velocity)
+    omega = select(relaxing, relax_move.move_angular_velocity, state.angular_velocity)
+    dt = jnp.where(relaxing, relax_move.dt, jnp.zeros_like(relax_move.dt))
+    pairs = pair_fns.update_batch(position, state.pairs, friction=model.friction)
+    forces = jax.vmap(lambda sy, x, v, w, p, h, t: compute_forces(
+        model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t))(
+        system, position, velocity, omega, pairs, state.wall_history, dt)
+    landed = jax.vmap(relaxer.land)(system, relax_move, pairs, forces)
+
+    def start(_):
+        moved = replace(state, position=position, force=forces.force, torque=forces.torque,
+                        pairs=pairs)
+        return jax.vmap(relaxer.start)(system, moved, forces)
+
+    started = jax.lax.cond(jnp.any(moving), start, lambda _: m.loop, None)
+    held = replace(m.loop, state=replace(state, pairs=pairs))
+    loop = select(relaxing, landed, select(moving, started, held))
+    phase = jnp.where(relaxing & (landed.status != st.RUNNING), FINISH, jnp.where(
+        moving, jnp.where(started.status == st.RUNNING, RELAX, FINISH), m.phase))
+    m = replace(m, system=system, loop=loop, phase=phase.astype(jnp.int32),
+                evaluations=m.evaluations + 1, idle_evaluations=m.idle_evaluations + idle)
+    finish = jax.vmap(lambda p, mm, f, k: _finish_one(relaxer, protocol, p, mm, f, k))
+    return jax.lax.cond(jnp.any(finishing), lambda mm: finish(params, mm, forces, finishing),
+                        lambda mm: mm, m)
+
+
+def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
+              max_iterations) -> Chunk:
+    """Iterate the members until ``max_iterations``, all idle, a buffer full, an overflow
+    or an error (jit-able; ``max_iterations`` is a leaf)."""
+    wake = ((members.phase == IDLE) & (members.error == NO_ERROR)
+            & jax.vmap(protocol.active)(params, members.pstate))
+    members = replace(members, phase=jnp.where(wake, MOVE, members.phase).astype(jnp.int32),
+                      row_count=jnp.zeros_like(members.row_count),
+                      turn_count=jnp.zeros_like(members.turn_count))
+    rows = members.rows.cycle.shape[1]
+    turns = members.turns.cycle.shape[1]
+
+    def going(c: Chunk):
+        m = c.members
+        return ((c.iteration < max_iterations) & jnp.any(m.phase != IDLE)
+                & jnp.all(m.row_count < rows) & jnp.all(m.turn_count < turns)
+                & ~jnp.any(m.loop.state.pairs.overflow) & ~jnp.any(m.error != NO_ERROR))
+
+    def body(c: Chunk):
+        return Chunk(members=iterate(model, pair_fns, relaxer, protocol, params, c.members),
+                     iteration=c.iteration + 1)
+
+    return jax.lax.while_loop(going, body, Chunk(members=members,
+                                                 iteration=jnp.zeros((), jnp.int32)))
+
+
+def run_to_idle(model, pair_fns, relaxer, protocol, params, members: Member) -> Member:
+    """Iterate until every member is idle (no chunks, no buffers read: for protocols of a
+    few steps, such as one quasi-static step replayed under ``jax.jvp``)."""
+    return jax.lax.while_loop(lambda m: jnp.any(m.phase != IDLE),
+                              lambda m: iterate(model, pair_fns, relaxer, protocol, params, m),
+                              members)
