@@ -7,9 +7,11 @@ doubling, slip reset to mu F_n) to the same equilibrium tolerance (residual forc
 relative criteria at the same level), and the script prints
 
 * the wall time of cycle 1 from the loose start, and of cycles 2..``--cycles`` from the
-  trained state (jaxgran: a run of one cycle, then the same run extended from its
-  checkpoint, each with its compilation; LAMMPS: two serial worker processes, each cycle's
-  time from the workers' own clocks, so the split is cycle 1 against the rest);
+  trained state (jaxgran: ``jaxgran.run`` of one cycle, compilation included, then the
+  same run extended from its checkpoint in the same process, which reuses the compiled
+  program; each includes making the starting packings again, printed separately; LAMMPS:
+  two serial worker processes, each cycle's time from the workers' own clocks, so the
+  split is cycle 1 against the rest);
 * the ratios LAMMPS / jaxgran;
 * jaxgran's iterations per relaxation (mean, median, max) and its idle fraction (force
   evaluations spent on members that had finished, over all);
@@ -129,15 +131,21 @@ def main():
     print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
           f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "
           f"jaxgran relaxation {args.method}", flush=True)
-    figures = dict(args=vars(args), jaxgran=jaxgran_part(config, args.cycles))
+    t = time.perf_counter()
+    packings = build_packings(config)
+    packing_s = time.perf_counter() - t
+    figures = dict(args=vars(args), packing_s=packing_s,
+                   jaxgran=jaxgran_part(config, args.cycles))
     j = figures["jaxgran"]
-    print(f"  jaxgran: cycle 1 {j['first_s']:.1f} s, cycles 2-{args.cycles} {j['rest_s']:.1f} s "
-          f"(compile included in each); iterations per relaxation mean "
+    print(f"  making the {args.members} starting packings: {packing_s:.1f} s (inside both "
+          f"jaxgran figures below; LAMMPS is handed them)")
+    print(f"  jaxgran: cycle 1 {j['first_s']:.1f} s (compilation included), cycles "
+          f"2-{args.cycles} {j['rest_s']:.1f} s; iterations per relaxation mean "
           f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "
           f"{j['iterations_max']}; idle fraction {j['idle_fraction']:.3f}; "
           f"{j['not_converged']} of {j['relaxations']} not converged", flush=True)
     if not args.no_lammps:
-        figures["lammps"] = lammps_part(config, build_packings(config), args.cycles)
+        figures["lammps"] = lammps_part(config, packings, args.cycles)
         lm = figures["lammps"]
         print(f"  LAMMPS:  cycle 1 {lm['first_s']:.1f} s, cycles 2-{args.cycles} "
               f"{lm['rest_s']:.1f} s (2 processes; wall {lm['wall_s']:.1f} s; all converged: "

@@ -63,6 +63,27 @@ from jaxgran.walls import Walls, displace_walls, make_walls
 
 __version__ = "0.1.0"
 
+
+def clear_caches() -> None:
+    """Drop every compiled program: jax's caches and jaxgran's cached jit wrappers (the
+    next call of each compiles again). For long sessions that build many different runs."""
+    import functools
+    import gc
+    import sys
+
+    import jax
+
+    for name, module in list(sys.modules.items()):
+        if not name.startswith("jaxgran") or module is None:
+            continue
+        for key, value in list(vars(module).items()):
+            # the cached jit wrappers; not neighbors' jax-md closures, whose identity keeps
+            # lists of one geometry stackable
+            if key.startswith("_compiled") and isinstance(value, functools._lru_cache_wrapper):
+                value.cache_clear()
+    jax.clear_caches()
+    gc.collect()
+
 # The training workflow (imports the pieces above).
 from jaxgran.config import Config, ConfigError  # noqa: E402
 from jaxgran.results import Results  # noqa: E402
@@ -71,7 +92,7 @@ from jaxgran.analysis.report import analyze  # noqa: E402
 from jaxgran.plots import plot  # noqa: E402
 
 __all__ = [
-    "Config", "ConfigError", "Results", "analyze", "plot", "run",
+    "Config", "ConfigError", "Results", "analyze", "clear_caches", "plot", "run",
     "ContactModel", "ContactParams", "DampedConfig", "Dissipation", "FireConfig",
     "ForceResult", "Packing", "PairList", "PairListFns", "Particles", "RelaxResult", "State",
     "System", "Tolerance", "Walls", "bidisperse_radii", "check_time_step", "compute_forces",

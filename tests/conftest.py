@@ -15,6 +15,16 @@ DTYPES = [jnp.float32, jnp.float64]
 RTOL = {jnp.float32: 2e-4, jnp.float64: 1e-10}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Free every compiled program after each test module. A whole suite in one process
+    otherwise keeps thousands of executables loaded (jax's caches and jaxgran's cached jit
+    wrappers), and the executable memory mappings approach the kernel's limit
+    (vm.max_map_count = 65530), where XLA's compiler crashed with a segmentation fault."""
+    yield
+    jg.clear_caches()
+
+
 @pytest.fixture(params=DTYPES, ids=["float32", "float64"])
 def dtype(request):
     return request.param

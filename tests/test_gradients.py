@@ -216,9 +216,13 @@ def test_jvp_through_a_mini_cycle_matches_finite_differences(sticking):
                              state, displacement)
         return o
 
-    plus, minus = observed(k_t * (1 + 1e-5)), observed(k_t * (1 - 1e-5))
-    plus2, minus2 = observed(k_t * (1 + 2e-5)), observed(k_t * (1 - 2e-5))
-    h = k_t * 1e-5
+    # The step is 1e-3 of k_t, not smaller: FIRE stops at the first iteration inside the
+    # tolerance, and that iteration shifts by a few between nearby k_t, which moves P by
+    # O(tolerance); divided by a step of 1e-5 that alone is a 4e-6 error. The path has no
+    # contact change or slip, so P is smooth in k_t and the stencil's own error is tiny.
+    plus, minus = observed(k_t * (1 + 1e-3)), observed(k_t * (1 - 1e-3))
+    plus2, minus2 = observed(k_t * (1 + 2e-3)), observed(k_t * (1 - 2e-3))
+    h = k_t * 1e-3
     fd = (8 * (plus.pressure - minus.pressure) - (plus2.pressure - minus2.pressure)) / (12 * h)
     err = np.max(np.abs(np.asarray(d_out.pressure) - np.asarray(fd))) / np.max(np.abs(fd))
     assert err < 1e-6
