@@ -6,7 +6,6 @@ from jaxgran.protocol.observables import cycle_table, loop_area, network_change
 from jaxgran.protocol.seam import Observation, ProtocolMove
 from jaxgran.protocol.step import (
     move_walls,
-    prepare_step,
     quasi_static_step,
     quasi_static_step_batch,
 )
@@ -14,5 +13,5 @@ from jaxgran.protocol.training import COMPRESS, DECOMPRESS, CyclicTraining, Load
 
 __all__ = ["COMPRESS", "CyclicTraining", "DECOMPRESS", "LoadingProtocol", "Observation",
            "ProtocolMove", "Recorder", "build_training", "cycle_table", "loop_area",
-           "move_walls", "network_change", "prepare_step", "quasi_static_step",
+           "move_walls", "network_change", "quasi_static_step",
            "quasi_static_step_batch", "run_cycles"]

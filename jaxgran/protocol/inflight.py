@@ -36,7 +36,7 @@ from jaxgran.integrate import evaluate
 from jaxgran.protocol.seam import NO_ERROR, Observation
 from jaxgran.relax import relax_result
 from jaxgran.state import State, System
-from jaxgran.stress import pressure
+from jaxgran.stress import packing_fraction, pressure
 from jaxgran import status as st
 
 MOVE, RELAX, FINISH, IDLE = 0, 1, 2, 3
@@ -133,10 +133,6 @@ class Chunk:
     iteration: jnp.ndarray
 
 
-def _phi(system):
-    return jnp.pi * jnp.sum(system.particles.radius**2) / system.walls.area
-
-
 def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
                 rows: int, turns: int) -> Member:
     """A member ready to start: step 0 (relax the start in place) when ``first_cycle`` is
@@ -147,7 +143,7 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
     pstate, displacement = protocol.init(params, first_cycle)
     dtype = state.position.dtype
     zero = jnp.zeros((), dtype)
-    obs = Observation(pressure=pressure(forces.stress), phi=_phi(system),
+    obs = Observation(pressure=pressure(forces.stress), phi=packing_fraction(system.particles.radius, system.walls),
                       status=jnp.asarray(st.RUNNING, jnp.int32), iterations=jnp.zeros((), jnp.int32))
     row = _row(system, relax_result(system, state, forces, loop.status, loop.iteration,
                                     relaxer.config.tolerance), obs, pstate_cycle_leg=(
@@ -203,7 +199,7 @@ def _finish_one(relaxer, protocol, params, m: Member, forces, finishing) -> Memb
     state = m.loop.state
     result = relax_result(m.system, state, forces, m.loop.status, m.loop.iteration,
                           relaxer.config.tolerance)
-    obs = Observation(pressure=pressure(forces.stress), phi=_phi(m.system),
+    obs = Observation(pressure=pressure(forces.stress), phi=packing_fraction(m.system.particles.radius, m.system.walls),
                       status=m.loop.status, iterations=m.loop.iteration)
     move, pstate = protocol.next_move(params, m.pstate, obs)
     ok = finishing

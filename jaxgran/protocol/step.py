@@ -14,7 +14,7 @@ import jax.numpy as jnp
 
 from jaxgran._dataclass import replace
 from jaxgran.contact import ContactModel
-from jaxgran.integrate import evaluate, initial_state
+from jaxgran.integrate import evaluate
 from jaxgran.neighbors import PairListFns
 from jaxgran.protocol.seam import ProtocolMove
 from jaxgran.relax import method, relax_result
@@ -40,24 +40,6 @@ def move_walls(system: System, state: State, displacement, *, axis: int = 0,
         moved = walls.lo[axis] + (position[:, axis] - old.lo[axis]) * scale
         position = position.at[:, axis].set(moved)
     return replace(system, walls=walls), position
-
-
-def prepare_step(model: ContactModel, pair_fns: PairListFns, system: System, state: State,
-                 displacement, *, axis: int = 0, affine: bool = False):
-    """Move the walls (and optionally the disks) and re-evaluate the forces.
-
-    Velocities, contact histories and the dissipation tally are carried over.
-
-    Returns:
-      ``(system, state)`` ready to be relaxed.
-    """
-    system, position = move_walls(system, state, displacement, axis=axis, affine=affine)
-    # An affine move can carry disks past half the skin: check the list before evaluating.
-    pairs = pair_fns.update(position, state.pairs, friction=model.friction)
-    moved = initial_state(model, system, position, pairs, velocity=state.velocity,
-                          angular_velocity=state.angular_velocity,
-                          wall_history=state.wall_history)
-    return system, replace(moved, dissipation=state.dissipation)
 
 
 @dataclasses.dataclass(frozen=True)
