@@ -76,7 +76,7 @@ from jaxgran.io.lammps import granular_input_script, write_data  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices  # noqa: E402
 
-LAW = dict(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3)
+LAW = dict(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
 SKIN = 0.3
 
 

@@ -36,7 +36,7 @@ def scene(n, dtype, seed=0):
     hi = centre + squeeze * (packing.hi - centre)
     position = centre + squeeze * (packing.position - centre)
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3,
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3,
                                dtype=dtype)
     particles = jg.make_particles(packing.radius, dtype=dtype)
     walls = jg.make_walls(lo, hi, dtype)

@@ -44,7 +44,7 @@ def main():
     args = parser.parse_args()
     b, n, k_iter = args.members, args.n, args.iterations
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3)
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
     packings = dense_packings(n, b)
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     dt = time_step(packings[0])

@@ -41,7 +41,7 @@ def squeezed(n, seed):
 
 def measure(n, members, iterations):
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3)
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
     packings = [squeezed(n, s) for s in range(members)]
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     bound = jg.critical_time_step(model, params, packings[0].particles(), 0.005)

@@ -21,7 +21,7 @@ from jaxgran.particles import make_particles
 from jaxgran.state import System
 from jaxgran.walls import make_walls
 
-LAMMPS_PARAMS = dict(k_n=1e5, k_t=8e4, gamma_n=50.0, gamma_t=25.0, mu=0.3)
+LAMMPS_PARAMS = dict(k_n=1e5, k_t=8e4, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
 LAMMPS_DT = 1e-4
 
 

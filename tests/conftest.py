@@ -35,7 +35,7 @@ def make_scene(n=60, *, phi=0.86, seed=0, dtype=jnp.float64, model=None, params=
     """A random bidisperse configuration squeezed to ``phi`` between walls."""
     model = model or jg.ContactModel()
     params = params or jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0,
-                                         gamma_t=10.0, mu=0.3, dtype=dtype)
+                                         gamma_t=10.0, mu=0.3, mu_wall=0.3, dtype=dtype)
     rng = np.random.default_rng(seed)
     radius = jg.bidisperse_radii(n)
     area = np.pi * np.sum(radius**2) / phi

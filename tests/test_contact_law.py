@@ -113,7 +113,7 @@ def _single_contact(params, model, history, v_t, dtype, dt=1e-3, overlap=0.01):
 
 @pytest.mark.parametrize("reset_ratio", [0.8, 1.0])
 def test_coulomb_bound_and_reset_ratio(dtype, reset_ratio):
-    params = jg.contact_params(k_n=1e4, k_t=5e3, gamma_n=10.0, gamma_t=5.0, mu=0.3,
+    params = jg.contact_params(k_n=1e4, k_t=5e3, gamma_n=10.0, gamma_t=5.0, mu=0.3, mu_wall=0.3,
                                reset_ratio=reset_ratio, dtype=dtype)
     model = jg.ContactModel()
     history = 0.0
@@ -132,7 +132,7 @@ def test_coulomb_bound_and_reset_ratio(dtype, reset_ratio):
 
 
 def test_reset_ratio_sets_history_consistently():
-    params = jg.contact_params(k_n=1e4, k_t=5e3, gamma_n=10.0, gamma_t=5.0, mu=0.3,
+    params = jg.contact_params(k_n=1e4, k_t=5e3, gamma_n=10.0, gamma_t=5.0, mu=0.3, mu_wall=0.3,
                                reset_ratio=0.8)
     model = jg.ContactModel()
     law = _single_contact(params, model, 0.5, 0.05, jnp.float64)
@@ -159,3 +159,13 @@ def test_normal_force_never_attractive():
     unclamped = contact_law(jg.ContactModel(friction=False, limit_damping=False), params,
                             separating, None, 0.0, params.mu)
     assert float(unclamped.normal_force[0]) < 0.0
+
+
+def test_python_defaults_match_the_toml_defaults():
+    """A Python user of ``contact_params`` gets the walls a TOML user gets (issue 12): the
+    optional terms default to off, and ``[contact].mu_wall`` defaults to off too."""
+    from jaxgran.config import ContactSection
+
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, mu=0.3)
+    assert float(params.mu_wall) == ContactSection().mu_wall == 0.0
+    assert float(params.mu) == 0.3

@@ -79,7 +79,7 @@ def test_frictional_energy_conserved_with_rotation_error_dt_squared():
     # it first). Hertz–Mindlin's k_t ~ sqrt(delta) is not conservative: its stored energy
     # changes with delta at fixed t, so it cannot be tested this way.
     model = jg.ContactModel(normal="hooke")
-    params = jg.contact_params(k_n=1e3, k_t=4e2, mu=1e6)
+    params = jg.contact_params(k_n=1e3, k_t=4e2, mu=1e6, mu_wall=1000000.0)
     bound = jg.critical_time_step(model, params, jg.make_particles(jg.bidisperse_radii(40)),
                                   0.05)
     drifts = []
@@ -119,7 +119,7 @@ def _balance(params, fraction, global_damping, steps):
 def test_dashpot_and_global_damping_bookkeeping_closes_the_balance():
     # Smooth dissipation only (mu so large that nothing slips while loaded): the work
     # against dashpots and global damping plus the final energy is the initial energy.
-    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=1.0, mu=1e6)
+    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=1.0, mu=1e6, mu_wall=1000000.0)
     imbalance, d, e0 = _balance(params, 0.01, 0.5, 4000)
     assert float(d.contact_damping) > 0.05 * e0 and float(d.global_damping) > 0.05 * e0
     assert abs(imbalance) < 2e-3
@@ -129,7 +129,7 @@ def test_slip_bookkeeping_converges_at_first_order():
     # Coulomb slips with the seed's 0.8 reset are non-smooth: Verlet's work on the disks and
     # the energy taken out of the springs differ by O(dt) per unit time, so the balance
     # closes at first order in dt (docs/physics.md). It must halve when dt halves.
-    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=1.0, mu=0.2,
+    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=1.0, mu=0.2, mu_wall=0.2,
                                reset_ratio=0.8)
     coarse, d, e0 = _balance(params, 0.01, 0.5, 4000)
     fine, _, _ = _balance(params, 0.005, 0.5, 8000)

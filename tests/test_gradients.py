@@ -48,7 +48,7 @@ def relaxed(request):
     friction = request.param
     model = jg.ContactModel(friction=friction)
     params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7 if friction else 0.0, gamma_n=20.0,
-                               gamma_t=10.0 if friction else 0.0, mu=0.3)
+                               gamma_t=10.0 if friction else 0.0, mu=0.3, mu_wall=0.3)
     model, pair_fns, system, state = make_scene(40, phi=0.87, seed=3, model=model,
                                                 params=params)
     config = _fire(model, system)
@@ -140,7 +140,7 @@ def test_implicit_gradient_is_finite_with_rattlers():
     """A disk with no contact is a zero mode of the stiffness: the gradient stays finite
     and the rattler carries none of it."""
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, mu=0.3, mu_wall=0.3)
     model, pair_fns, system, state = make_scene(40, phi=0.87, seed=3, model=model,
                                                 params=params)
     result = jg.relax(model, pair_fns, _fire(model, system), system, state, overlap=0.05)
@@ -189,7 +189,7 @@ def test_adjoint_that_does_not_converge_is_reported(relaxed):
 @pytest.fixture(scope="module")
 def sticking():
     """A jammed frictional packing with mu so large that nothing slips."""
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=10.0)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=10.0, mu_wall=10.0)
     model, pair_fns, system, state = make_scene(30, phi=0.87, seed=3, params=params)
     config = _fire(model, system)
     result = jg.relax(model, pair_fns, config, system, state, overlap=0.05)
@@ -344,7 +344,7 @@ def test_gradients_finite_at_the_contact_edge(gap):
     """sqrt(delta) has an infinite derivative at delta = 0: the double-where guard keeps the
     force's gradient finite for delta -> 0+, at 0, and for an open contact."""
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3, mu_wall=0.3)
     radius = np.array([0.5, 0.7])
     particles = jg.make_particles(radius, dtype=jnp.float64)
     walls = jg.make_walls(np.zeros(2), np.array([10.0, 10.0]), jnp.float64)
@@ -363,7 +363,7 @@ def test_gradients_finite_at_the_contact_edge(gap):
 
 def test_gradients_finite_through_a_slip_and_an_opening_contact():
     """A dynamics window in which contacts slip and open: gradients finite, never NaN."""
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.1)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.1, mu_wall=0.1)
     model, pair_fns, system, state = make_scene(30, phi=0.87, seed=3, params=params)
     state = jg.relax(model, pair_fns, _fire(model, system), system, state, overlap=0.05).state
     dt = 0.2 * jg.critical_time_step(model, system.params, system.particles, 0.05)
@@ -414,7 +414,7 @@ def test_calibration_recovers_a_hidden_stiffness_from_a_csv_loop(sticking, tmp_p
 def test_replay_that_overflows_its_pair_list_is_regrown_not_truncated():
     """No contact is dropped in a replay: a path that outgrows the list's capacity is rerun
     with more room and gives the pressures of a replay that had room from the start."""
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3, mu_wall=0.3)
     results = []
     for multiplier in (1.0, 3.0):
         model, pair_fns, system, state = make_scene(30, phi=0.8, seed=3, params=params,

@@ -12,7 +12,7 @@ from jaxgran.neighbors import remap_history
 def _pair(dtype, overlap=0.01):
     particles = jg.make_particles([0.5, 0.7], dtype=dtype)
     walls = jg.make_walls([-50.0, -50.0], [50.0, 50.0], dtype)
-    params = jg.contact_params(k_n=1e4, k_t=3e3, mu=0.5, dtype=dtype)
+    params = jg.contact_params(k_n=1e4, k_t=3e3, mu=0.5, mu_wall=0.5, dtype=dtype)
     d = 1.2 - overlap
     position = jnp.asarray([[0.0, 0.0], [d, 0.0]], dtype)
     return particles, walls, params, position

@@ -21,7 +21,7 @@ TIGHT = jg.Tolerance(force_tolerance=1e-10, kinetic_tolerance=1e-20)
 def _path(mu):
     """30 relaxed disks at Phi = 0.87 (reset ratio 1), three compression and three
     decompression steps of strain 2e-4, replayed with their states kept."""
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=mu,
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=mu, mu_wall=mu,
                                reset_ratio=1.0)
     model, pair_fns, system, state = make_scene(30, phi=0.87, seed=5, params=params)
     bound = jg.critical_time_step(model, system.params, system.particles, 0.05)

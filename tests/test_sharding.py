@@ -48,7 +48,7 @@ def test_two_cpu_devices_give_the_results_of_one():
 
 def test_shard_ensemble_places_members_and_refuses_uneven_splits():
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3, mu_wall=0.3)
     packings = [jg.random_packing(30, phi=0.8, seed=s) for s in range(3)]
     _, system, state = prepare_ensemble(model, params, packings)
     mesh = ensemble_mesh(jax.devices()[:1])
@@ -65,7 +65,7 @@ def test_shard_ensemble_places_members_and_refuses_uneven_splits():
 
 def test_batched_verlet_step_matches_each_member_alone():
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3, mu_wall=0.3)
     packings = [jg.random_packing(40, phi=0.8, seed=s) for s in range(3)]
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     rng = np.random.default_rng(2)

@@ -61,7 +61,7 @@ def contact_params(
     gamma_n: float = 0.0,
     gamma_t: float = 0.0,
     mu: float = 0.0,
-    mu_wall: float | None = None,
+    mu_wall: float = 0.0,
     reset_ratio: float = 0.8,
     dtype=None,
 ) -> ContactParams:
@@ -69,7 +69,9 @@ def contact_params(
 
     Args:
       k_n, k_t, gamma_n, gamma_t, mu, reset_ratio: see :class:`ContactParams`.
-      mu_wall: wall friction; defaults to ``mu``.
+      mu_wall: disk–wall friction. Like every optional term here it defaults to off
+        (frictionless walls), which is also the default of ``[contact].mu_wall``, so a
+        Python user and a TOML user get the same walls.
       dtype: floating dtype of the leaves (default: JAX's default float).
 
     Returns:
@@ -78,7 +80,6 @@ def contact_params(
     Example:
       >>> p = contact_params(k_n=1e5, k_t=1e5 * 2 / 7, mu=0.1)
     """
-    mu_wall = mu if mu_wall is None else mu_wall
     values = dict(k_n=k_n, k_t=k_t, gamma_n=gamma_n, gamma_t=gamma_t, mu=mu,
                   mu_wall=mu_wall, reset_ratio=reset_ratio)
     for name, value in values.items():

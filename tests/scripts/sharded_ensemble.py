@@ -25,7 +25,7 @@ MEMBERS, N, STEPS = 4, 60, 600
 
 def main():
     model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3, mu_wall=0.3)
     packings = [jg.random_packing(N, phi=0.8, seed=s) for s in range(MEMBERS)]
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     rng = np.random.default_rng(1)
