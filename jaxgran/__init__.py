@@ -26,42 +26,77 @@ Layout (one responsibility per module):
 
 The training workflow: ``run(Config.from_toml(path), out)``, then ``analyze(results)`` and
 ``plot(results, folder)`` (also the ``jaxgran`` command).
+
+The names below are imported on first use (PEP 562), so that ``import jaxgran`` and the
+command line's ``--help`` and ``config`` do not pay for importing jax and compiling nothing.
 """
 
-from jaxgran import status
-from jaxgran.contact import ContactModel, ContactParams, contact_params
-from jaxgran.engine import relax, simulate, stack_pair_lists
-from jaxgran.forces import ForceResult, compute_forces
-from jaxgran.integrate import (
-    check_time_step,
-    critical_time_step,
-    initial_state,
-    velocity_verlet,
-    verlet_step,
-    verlet_step_batch,
-)
-from jaxgran.neighbors import PairList, PairListFns
-from jaxgran.packing import (
-    Packing,
-    bidisperse_radii,
-    pair_list_fns,
-    polydisperse_radii,
-    random_packing,
-)
-from jaxgran.particles import Particles, make_particles
-from jaxgran.relax import DampedConfig, FireConfig, RelaxResult, Tolerance, damped_relax
-from jaxgran.relax import fire_relax
-from jaxgran.state import Dissipation, State, System
-from jaxgran.stress import (
-    love_weber_stress,
-    packing_fraction,
-    pressure,
-    stress_trace,
-    wall_pressure,
-)
-from jaxgran.walls import Walls, displace_walls, make_walls
+from __future__ import annotations
+
+import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
+
+# Public name -> the module that defines it, imported on first access.
+_EXPORTS = {
+    **dict.fromkeys(["ContactModel", "ContactParams", "contact_params"], "jaxgran.contact"),
+    **dict.fromkeys(["relax", "simulate", "stack_pair_lists"], "jaxgran.engine"),
+    **dict.fromkeys(["ForceResult", "compute_forces"], "jaxgran.forces"),
+    **dict.fromkeys(["check_time_step", "critical_time_step", "initial_state",
+                     "velocity_verlet", "verlet_step", "verlet_step_batch"],
+                    "jaxgran.integrate"),
+    **dict.fromkeys(["PairList", "PairListFns"], "jaxgran.neighbors"),
+    **dict.fromkeys(["Packing", "bidisperse_radii", "pair_list_fns", "polydisperse_radii",
+                     "random_packing"], "jaxgran.packing"),
+    **dict.fromkeys(["Particles", "make_particles"], "jaxgran.particles"),
+    **dict.fromkeys(["DampedConfig", "FireConfig", "RelaxResult", "Tolerance",
+                     "damped_relax", "fire_relax"], "jaxgran.relax"),
+    **dict.fromkeys(["Dissipation", "State", "System"], "jaxgran.state"),
+    **dict.fromkeys(["love_weber_stress", "packing_fraction", "pressure", "stress_trace",
+                     "wall_pressure"], "jaxgran.stress"),
+    **dict.fromkeys(["Walls", "displace_walls", "make_walls"], "jaxgran.walls"),
+    **dict.fromkeys(["Config", "ConfigError"], "jaxgran.config"),
+    "Results": "jaxgran.results",
+    "run": "jaxgran.runner",
+    "analyze": "jaxgran.analysis.report",
+    "plot": "jaxgran.plots",
+}
+_SUBMODULES = ("status",)
+
+__all__ = sorted([*_EXPORTS, *_SUBMODULES, "clear_caches"])
+
+
+def _load(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"jaxgran.{name}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    if name != "relax":  # see _Package
+        globals()[name] = value
+    return value
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS or name in _SUBMODULES:
+        return _load(name)
+    raise AttributeError(f"module 'jaxgran' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
+
+
+class _Package(types.ModuleType):
+    """``jaxgran.relax`` names both the subpackage and the engine's ``relax`` function. The
+    import system binds a subpackage on its parent when it is first imported, which would
+    shadow the function once anything imports ``jaxgran.relax.*``; this property keeps
+    ``jaxgran.relax`` the function (the subpackage stays reachable through imports)."""
+
+    relax = property(lambda self: _load("relax"), lambda self, value: None)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 def clear_caches() -> None:
@@ -69,7 +104,6 @@ def clear_caches() -> None:
     next call of each compiles again). For long sessions that build many different runs."""
     import functools
     import gc
-    import sys
 
     import jax
 
@@ -83,21 +117,3 @@ def clear_caches() -> None:
                 value.cache_clear()
     jax.clear_caches()
     gc.collect()
-
-# The training workflow (imports the pieces above).
-from jaxgran.config import Config, ConfigError  # noqa: E402
-from jaxgran.results import Results  # noqa: E402
-from jaxgran.runner import run  # noqa: E402
-from jaxgran.analysis.report import analyze  # noqa: E402
-from jaxgran.plots import plot  # noqa: E402
-
-__all__ = [
-    "Config", "ConfigError", "Results", "analyze", "clear_caches", "plot", "run",
-    "ContactModel", "ContactParams", "DampedConfig", "Dissipation", "FireConfig",
-    "ForceResult", "Packing", "PairList", "PairListFns", "Particles", "RelaxResult", "State",
-    "System", "Tolerance", "Walls", "bidisperse_radii", "check_time_step", "compute_forces",
-    "contact_params", "critical_time_step", "damped_relax", "displace_walls", "fire_relax",
-    "initial_state", "love_weber_stress", "make_particles", "make_walls", "packing_fraction",
-    "pair_list_fns", "polydisperse_radii", "pressure", "random_packing", "relax", "simulate",
-    "stack_pair_lists", "status", "stress_trace", "velocity_verlet", "verlet_step", "verlet_step_batch", "wall_pressure",
-]

@@ -70,9 +70,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    import jax
+    if args.command != "config":  # `config` only prints: no jax import (fast)
+        import jax
 
-    jax.config.update("jax_enable_x64", True)
+        jax.config.update("jax_enable_x64", True)
     from jaxgran.config import ConfigError
 
     try:
