@@ -1,8 +1,8 @@
 """The ``jaxgran`` command line: run, analyze and plot cyclic training of frictional disks.
 
     jaxgran run CONFIG.toml --out DIR     train an ensemble (progress, checkpoint per cycle)
-    jaxgran analyze DIR [--json]          per-cycle table and power-law fits
-    jaxgran plot DIR                      the seed's figures into DIR/figures
+    jaxgran analyze DIR [--json|--csv]    per-cycle table and power-law fits
+    jaxgran plot DIR [--member K]         the seed's figures into DIR/figures
     jaxgran config                        print every configuration key with its default
 
 Reduced units throughout: length = small-disk diameter, mass = disk mass; P is the 2D mean
@@ -22,7 +22,8 @@ examples:
   jaxgran run experiments/quick.toml --out out/quick
   jaxgran analyze out/quick
   jaxgran analyze out/quick --json > fits.json
-  jaxgran plot out/quick
+  jaxgran analyze out/quick --csv table.csv
+  jaxgran plot out/quick --member 2
 
 An interrupted `jaxgran run` resumes from its last finished cycle when run again with the
 same configuration and --out folder. Every configuration key is documented in
@@ -54,12 +55,17 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument("--json", action="store_true", help="machine-readable output")
     analyze.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
     analyze.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples")
+    analyze.add_argument("--csv", nargs="?", const="-", metavar="FILE",
+                         help="write the per-cycle table (means and s.e.m.) as CSV to FILE, "
+                         "or to stdout without FILE; no fits")
     plot = sub.add_parser("plot", help="write the seed's figures for a run",
                           description="Write Fig. 3, 4, 5, 6, 8 analogues and the network "
                           "change into DIR/figures (or --to).")
     plot.add_argument("folder", type=pathlib.Path, help="a run's output folder")
     plot.add_argument("--to", type=pathlib.Path, help="figure folder (default DIR/figures)")
     plot.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
+    plot.add_argument("--member", type=int, default=0, metavar="K",
+                      help="the member whose loops Fig. 3 and Fig. 8 show (default 0)")
     sub.add_parser("config", help="print every configuration key with its default")
     return parser
 
@@ -115,16 +121,26 @@ def _run(args) -> int:
     if config.output.figures:
         from jaxgran.plots import plot
 
-        for path in plot(results, args.out / "figures", analysis):
-            print(f"wrote {path}", file=sys.stderr)
+        figures = plot(results, args.out / "figures", analysis)
+        for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
+            print(line, file=sys.stderr)
     return 0
 
 
 def _analyze(args) -> int:
-    from jaxgran.analysis.report import analyze, format_report
+    from jaxgran.analysis.report import analyze, cycle_summary, format_report, write_csv
     from jaxgran.results import Results
 
-    analysis = analyze(Results.load(args.folder), n_min=args.n_min, n_boot=args.bootstrap)
+    results = Results.load(args.folder)
+    if args.csv is not None:
+        if args.csv == "-":
+            write_csv(cycle_summary(results), sys.stdout)
+        else:
+            with open(args.csv, "w", newline="", encoding="utf-8") as file:
+                write_csv(cycle_summary(results), file)
+            print(f"wrote {args.csv}", file=sys.stderr)
+        return 0
+    analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap)
     if args.json:
         print(json.dumps(analysis, indent=1, allow_nan=True))
     else:
@@ -138,9 +154,14 @@ def _plot(args) -> int:
     from jaxgran.results import Results
 
     results = Results.load(args.folder)
-    for path in plot(results, args.to or args.folder / "figures",
-                     analyze(results, n_min=args.n_min)):
-        print(f"wrote {path}")
+    if not 0 <= args.member < results.members:
+        print(f"jaxgran plot: error: --member {args.member}: the run has {results.members} "
+              f"members (0 .. {results.members - 1})", file=sys.stderr)
+        return 2
+    figures = plot(results, args.to or args.folder / "figures",
+                   analyze(results, n_min=args.n_min), member=args.member)
+    for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
+        print(line)
     return 0
 
 

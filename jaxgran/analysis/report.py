@@ -5,10 +5,17 @@ ensemble mean and standard error of A_n, Φ_n(P_max), X_n, S_n, the loop's start
 and the contact-network change. Fits (bootstrap over members, see
 :mod:`jaxgran.analysis.fit`): A_n = A_∞ + B n^−θ and X_n = a n^−b. A fit needs at least
 four (A_n) or three (X_n) cycles; otherwise it is reported as not done, with the reason.
+
+:func:`cycle_summary` is the per-cycle table alone (numpy, no fit), which the CSV export
+(:func:`write_csv`, ``jaxgran analyze DIR --csv``) and the :class:`~jaxgran.results.Results`
+displays show. :func:`format_report` says where a fit is weak: few degrees of freedom, an
+error as large as the value, resamples that failed, one member (no bootstrap), and cycle 1
+(the loose start's compaction) inside the fit.
 """
 
 from __future__ import annotations
 
+import csv
 import math
 
 import numpy as np
@@ -36,14 +43,49 @@ def _fit_dict(boot, needed: int, cycles: int) -> dict:
     if boot is None:
         return dict(ok=False, reason=f"needs >= {needed} cycles, have {cycles}")
     f = boot.fit
-    err = boot.exponent_std if math.isfinite(boot.exponent_std) else f.exponent_error
+    if math.isfinite(boot.exponent_std):
+        err, source = boot.exponent_std, "bootstrap"
+    else:  # one member, or too few converged resamples: the fit's own standard error
+        err, source = f.exponent_error, "gauss-newton"
     return dict(ok=bool(f.converged), amplitude=f.amplitude, exponent=f.exponent,
-                offset=f.offset, exponent_err=float(err),
+                offset=f.offset, exponent_err=float(err), error_source=source,
                 exponent_interval=list(boot.exponent_interval),
                 amplitude_err=float(boot.amplitude_std), offset_err=float(boot.offset_std),
                 n_boot=boot.n_boot, failed=boot.n_failed, weighting=f.weighting,
-                chi2=f.chi2, dof=f.dof, n_used=f.n_used, note=boot.note,
-                reason="" if f.converged else f.message)
+                chi2=f.chi2, dof=f.dof, n_used=f.n_used, members=boot.members,
+                note=boot.note, reason="" if f.converged else f.message)
+
+
+def cycle_summary(results) -> dict:
+    """The per-cycle table of a :class:`Results`: ensemble mean and standard error of the
+    mean over members (NaN with one member), no fit.
+
+    Returns:
+      A JSON-ready dict: ``n`` (cycle numbers from 1) and ``<field>_mean`` /
+      ``<field>_sem`` lists for every field of :data:`PER_CYCLE` in the results (None for
+      missing values).
+    """
+    table = results.table
+    cycles = int(table["area"].shape[1]) if "area" in table else 0
+    per = {"n": list(range(1, cycles + 1))}
+    for key in PER_CYCLE:
+        if key not in table:
+            continue
+        mean, sem = _stats(np.asarray(table[key], float))
+        per[f"{key}_mean"] = mean.tolist()
+        per[f"{key}_sem"] = sem.tolist()
+    return _finite(per)
+
+
+def write_csv(cycles: dict, file) -> None:
+    """Write a :func:`cycle_summary` (or ``analyze(...)["cycles"]``) as CSV to the open
+    text ``file``: a header row (``n``, ``area_mean``, ``area_sem``, ...), one row per
+    cycle, ``nan`` for missing values."""
+    columns = list(cycles)
+    writer = csv.writer(file, lineterminator="\n")
+    writer.writerow(columns)
+    for values in zip(*(cycles[c] for c in columns)):
+        writer.writerow(["nan" if v is None else repr(v) for v in values])
 
 
 def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0) -> dict:
@@ -55,14 +97,8 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0) -> dic
       ``fits`` (``area``: A_∞ + B n^−θ, ``compaction``: a n^−b, each with exponent ± error).
     """
     table, h = results.table, results.header
-    cycles = int(table["area"].shape[1]) if "area" in table else 0
-    per = {"n": list(range(1, cycles + 1))}
-    for key in PER_CYCLE:
-        if key not in table:
-            continue
-        mean, sem = _stats(np.asarray(table[key], float))
-        per[f"{key}_mean"] = mean.tolist()
-        per[f"{key}_sem"] = sem.tolist()
+    per = cycle_summary(results)
+    cycles = len(per["n"])
     usable = cycles - (n_min - 1)
     area = fit_loop_areas(table["area"], n_boot=n_boot, seed=seed,
                           n_min=n_min) if usable >= 4 else None
@@ -95,18 +131,52 @@ def _finite(value):
 
 
 def _num(value, fmt):
-    return "nan" if value is None else format(value, fmt)
+    """``value`` formatted with ``fmt``; missing values as ``nan`` in the same width."""
+    return format(math.nan if value is None else value, fmt)
+
+
+def _fit_lines(key: str, label: str, symbol: str, f: dict) -> list[str]:
+    if not f.get("ok"):
+        return [f"fit {label}: not done ({f.get('reason')})"]
+    extra = (f", A_inf = {_num(f['offset'], '.4g')} +- {_num(f['offset_err'], '.2g')}"
+             if key == "area" and f.get("error_source") == "bootstrap" else
+             f", A_inf = {_num(f['offset'], '.4g')}" if key == "area" else "")
+    if f.get("error_source") == "bootstrap":
+        error = (f" +- {_num(f['exponent_err'], '.4f')} (bootstrap over {f['members']} "
+                 f"members, {f['n_boot'] - f['failed']} of {f['n_boot']} resamples)")
+    elif f.get("exponent_err") is not None:
+        error = (f" +- {_num(f['exponent_err'], '.4f')} (the fit's Gauss-Newton standard "
+                 f"error, not a bootstrap: {f['members']} member"
+                 f"{'' if f['members'] == 1 else 's'})")
+    else:
+        error = " (no error available)"
+    lines = [f"fit {label}: {symbol} = {_num(f['exponent'], '.4f')}{error}, amplitude = "
+             f"{_num(f['amplitude'], '.4g')}{extra}; {f['n_used']} points, "
+             f"{f['dof']} degree{'' if f['dof'] == 1 else 's'} of freedom"]
+    params = f["n_used"] - f["dof"]
+    if f["dof"] < 3:
+        lines.append(f"  warning: {f['n_used']} points for {params} parameters leave "
+                     f"{f['dof']} degree{'' if f['dof'] == 1 else 's'} of freedom: "
+                     f"{symbol} is hardly constrained; run more cycles")
+    err = f.get("exponent_err")
+    if err is not None and f["exponent"] is not None and err >= abs(f["exponent"]):
+        lines.append(f"  warning: the error on {symbol} is as large as {symbol} itself: "
+                     f"{symbol} is not determined by these data")
+    if f.get("note"):
+        lines.append(f"  note: {f['note']}")
+    return lines
 
 
 def format_report(analysis: dict) -> str:
-    """The per-cycle table and the fits as text."""
+    """The per-cycle table and the fits as text, with warnings where a fit is weak."""
     r, per, fits = analysis["run"], analysis["cycles"], analysis["fits"]
     lines = [f"run {r['name']}: {r['members']} x {r['n']} disks, mu = {r['mu']}, "
              f"P_max = {r['p_max']}, {r['cycles']} cycles"
              + ("" if r.get("complete") else " (unfinished)")
              + f"; {r['not_converged']} of {r['relaxations']} relaxations not converged",
              "units: reduced (length = small-disk diameter, mass = disk mass; P in "
-             "force/length)", "",
+             "force/length); ensemble means" + (", +-sem over members" if r["members"] != 1
+                                                 else " (one member: no sem)"), "",
              "    n        A_n     +-sem   Phi_n(Pmax)         X_n       S_n   Phi_start"
              "     Phi_end  dNet(Pmax)  dNet(P~0)"]
     for i, n in enumerate(per["n"]):
@@ -121,14 +191,9 @@ def format_report(analysis: dict) -> str:
     lines.append("")
     for key, label, symbol in (("area", "A_n = A_inf + B n^-theta", "theta"),
                                ("compaction", "X_n = a n^-b", "b")):
-        f = fits[key]
-        if not f.get("ok"):
-            lines.append(f"fit {label}: not done ({f.get('reason')})")
-            continue
-        extra = (f", A_inf = {_num(f['offset'], '.4g')} +- {_num(f['offset_err'], '.2g')}"
-                 if key == "area" else "")
-        lines.append(f"fit {label}: {symbol} = {_num(f['exponent'], '.4f')} +- "
-                     f"{_num(f['exponent_err'], '.4f')} (bootstrap over members, "
-                     f"{f['n_boot']} resamples), amplitude = {_num(f['amplitude'], '.4g')}"
-                     f"{extra}")
+        lines += _fit_lines(key, label, symbol, fits[key])
+    if r.get("n_min", 1) <= 1 and any(f.get("ok") for f in fits.values()):
+        lines += ["note: the fits start at cycle 1, which holds the compaction of the loose "
+                  "random start (a transient, not the trained response): it can pull A_inf "
+                  "to zero and bias the exponents; compare with `--n-min 2`"]
     return "\n".join(lines)
