@@ -71,6 +71,70 @@ class Results:
 
         return Config.from_dict(self.header["config"])
 
+    # -- display ------------------------------------------------------------------------
+    # The per-cycle table is :func:`jaxgran.analysis.report.cycle_summary` (no fit).
+
+    def _summary(self) -> dict:
+        from jaxgran.analysis.report import cycle_summary
+
+        return cycle_summary(self) if "area" in self.table else {"n": []}
+
+    def _headline(self) -> str:
+        h, config = self.header, self.header.get("config", {})
+        done, total = self.cycles_done, config.get("protocol", {}).get("n_cycles", "?")
+        return (f"{config.get('run', {}).get('name')}: {self.members} "
+                f"member{'' if self.members == 1 else 's'} x "
+                f"{h.get('n')} disks, {done} of {total} cycles done, "
+                f"mu = {config.get('contact', {}).get('mu')}, "
+                f"P_max = {config.get('protocol', {}).get('p_max')}")
+
+    def __repr__(self) -> str:
+        per, parts = self._summary(), []
+        if per["n"]:
+            for key, label, fmt in (("area", "A_n", ".4g"), ("phi_max", "Phi_n(P_max)", ".5f"),
+                                    ("slip_normalised", "S_n", ".3g")):
+                value = per.get(f"{key}_mean", [None])[-1]
+                if value is not None:
+                    parts.append(f"<{label}> = {value:{fmt}}")
+        last = f"; cycle {len(per['n'])}: " + ", ".join(parts) if parts else ""
+        return f"Results({self._headline()}{last})"
+
+    def _repr_html_(self) -> str:
+        import html
+
+        per = self._summary()
+        columns = [column for column in _DISPLAY_COLUMNS if f"{column[0]}_mean" in per]
+        head = "".join(f"<th>{label}</th>" for _, label, _ in columns)
+        shown = list(range(len(per["n"])))
+        if len(shown) > 2 * _DISPLAY_EDGE:
+            shown = shown[:_DISPLAY_EDGE] + [None] + shown[-_DISPLAY_EDGE:]
+        body = []
+        for i in shown:
+            if i is None:
+                body.append(f'<tr><td colspan="{len(columns) + 1}">...</td></tr>')
+                continue
+            cells = "".join(f"<td>{_pm(per[f'{k}_mean'][i], per[f'{k}_sem'][i], fmt)}</td>"
+                            for k, _, fmt in columns)
+            body.append(f"<tr><td>{per['n'][i]}</td>{cells}</tr>")
+        return (f"<p><b>jaxgran Results</b> {html.escape(self._headline())}; ensemble mean "
+                f"&plusmn; s.e.m. over members per cycle n</p><table><thead><tr><th>n</th>"
+                f"{head}</tr></thead><tbody>{''.join(body)}</tbody></table>")
+
+    def to_dataframe(self):
+        """The per-cycle table (ensemble mean and s.e.m. of every observable, indexed by
+        the cycle n, from 1) as a ``pandas.DataFrame``; needs pandas (``pip install
+        jaxgran[pandas]``)."""
+        try:
+            import pandas
+        except ImportError as err:
+            raise ImportError("Results.to_dataframe needs pandas: pip install "
+                              "'jaxgran[pandas]' (or pip install pandas); without it, "
+                              "`jaxgran analyze DIR --csv` writes the same table") from err
+        per = self._summary()
+        data = {k: np.array([np.nan if v is None else v for v in values], float)
+                for k, values in per.items() if k != "n"}
+        return pandas.DataFrame(data, index=pandas.Index(per["n"], name="n"))
+
     def save(self, path) -> pathlib.Path:
         """Write atomically to ``path`` (a file, or a folder that gets ``results.npz``)."""
         path = _file(path)
@@ -109,6 +173,20 @@ class Results:
             keys = _unflatten_keys(data, header["members"])
         return cls(header=header, rows=rows, table=table, contact_keys=keys,
                    checkpoint=checkpoint or None)
+
+
+# (field, column title, format of the mean) of the HTML table
+_DISPLAY_COLUMNS = (("area", "A_n", ".4g"), ("phi_max", "&Phi;_n(P_max)", ".6f"),
+                    ("compaction", "X_n", ".4g"), ("slip_normalised", "S_n", ".4g"),
+                    ("network_change_pmax", "&Delta;net(P_max)", ".4f"),
+                    ("network_change_end", "&Delta;net(P&asymp;0)", ".4f"))
+_DISPLAY_EDGE = 10  # rows shown at each end of a long table
+
+
+def _pm(mean, sem, fmt) -> str:
+    if mean is None:
+        return "nan"
+    return f"{mean:{fmt}}" if sem is None else f"{mean:{fmt}} &plusmn; {sem:.2g}"
 
 
 def _file(path) -> pathlib.Path:

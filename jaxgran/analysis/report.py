@@ -167,6 +167,11 @@ def _fit_lines(key: str, label: str, symbol: str, f: dict) -> list[str]:
     return lines
 
 
+# the text table's column titles and widths (the row format below follows them)
+_COLUMNS = (("n", 5), ("A_n", 10), ("+-sem", 8), ("Phi_n(Pmax)", 13), ("X_n", 11), ("S_n", 9),
+            ("Phi_start", 11), ("Phi_end", 11), ("dNet(Pmax)", 11), ("dNet(P~0)", 10))
+
+
 def format_report(analysis: dict) -> str:
     """The per-cycle table and the fits as text, with warnings where a fit is weak."""
     r, per, fits = analysis["run"], analysis["cycles"], analysis["fits"]
@@ -177,8 +182,7 @@ def format_report(analysis: dict) -> str:
              "units: reduced (length = small-disk diameter, mass = disk mass; P in "
              "force/length); ensemble means" + (", +-sem over members" if r["members"] != 1
                                                  else " (one member: no sem)"), "",
-             "    n        A_n     +-sem   Phi_n(Pmax)         X_n       S_n   Phi_start"
-             "     Phi_end  dNet(Pmax)  dNet(P~0)"]
+             " ".join(title.rjust(width) for title, width in _COLUMNS)]
     for i, n in enumerate(per["n"]):
         def g(key, fmt, i=i):
             values = per.get(f"{key}_mean")

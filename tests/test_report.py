@@ -1,0 +1,86 @@
+"""The text report says where a fit is weak: one member (no bootstrap), few degrees of
+freedom, an error as large as the value, failed resamples, cycle 1 inside the fit; missing
+values keep the table aligned."""
+
+import copy
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import pytest  # noqa: E402
+from synthetic import synthetic_results  # noqa: E402
+
+from jaxgran.analysis.report import analyze, format_report  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def one_member():
+    return analyze(synthetic_results(6, members=1), n_boot=8)
+
+
+@pytest.fixture(scope="module")
+def four_cycles():
+    return analyze(synthetic_results(4, members=3), n_boot=8)
+
+
+def _fit_line(text, symbol):
+    return next(line for line in text.splitlines() if line.startswith("fit ")
+                and f": {symbol} = " in line)
+
+
+def test_one_member_error_is_not_called_a_bootstrap(one_member):
+    text = format_report(one_member)
+    assert "bootstrap over" not in text
+    line = _fit_line(text, "theta")
+    assert "Gauss-Newton standard error, not a bootstrap: 1 member" in line
+    assert one_member["fits"]["area"]["error_source"] == "gauss-newton"
+    assert "note: one member: no bootstrap spread" in text  # the bootstrap's note, in text
+
+
+def test_ensemble_error_is_a_bootstrap():
+    analysis = analyze(synthetic_results(8, members=3), n_boot=8)
+    assert analysis["fits"]["area"]["error_source"] == "bootstrap"
+    line = _fit_line(format_report(analysis), "theta")
+    assert "(bootstrap over 3 members, 8 of 8 resamples)" in line
+
+
+def test_few_degrees_of_freedom_warned(four_cycles):
+    text = format_report(four_cycles)
+    assert ("warning: 4 points for 3 parameters leave 1 degree of freedom: theta is hardly "
+            "constrained") in text
+    assert "warning: 3 points for 2 parameters leave 1 degree of freedom: b" in text
+    many = format_report(analyze(synthetic_results(8, members=3), n_boot=8))
+    assert "degree of freedom: theta" not in many and "5 degrees of freedom" in many
+
+
+def test_error_as_large_as_value_and_failed_resamples_reported(four_cycles):
+    analysis = copy.deepcopy(four_cycles)
+    assert "is not determined" not in format_report(analysis)
+    fit = analysis["fits"]["area"]
+    fit["exponent_err"] = 1.01 * abs(fit["exponent"])
+    fit["failed"], fit["note"] = 3, "3 of 8 resamples did not converge; spread over the rest"
+    text = format_report(analysis)
+    assert ("warning: the error on theta is as large as theta itself: theta is not "
+            "determined") in text
+    assert "note: 3 of 8 resamples did not converge; spread over the rest" in text
+    assert "5 of 8 resamples" in _fit_line(text, "theta")
+
+
+def test_cycle_one_in_the_fit_suggests_n_min_2():
+    results = synthetic_results(8, members=3)
+    assert "`--n-min 2`" in format_report(analyze(results, n_boot=8))
+    assert "--n-min" not in format_report(analyze(results, n_min=2, n_boot=8))
+
+
+def test_missing_values_keep_the_table_aligned(one_member):
+    lines = format_report(one_member).splitlines()
+    start = next(i for i, line in enumerate(lines) if line.lstrip().startswith("n "))
+    table = lines[start:start + 7]
+    assert "nan" in table[1] and "nan" in table[-1]  # no sem, no network change, no X_n
+    assert len({len(line) for line in table}) == 1
+    # every column ends where its header ends
+    header_ends = [i for i, c in enumerate(table[0]) if c != " " and (
+        i + 1 == len(table[0]) or table[0][i + 1] == " ")]
+    for row in table[1:]:
+        assert all(row[i] != " " for i in header_ends)
