@@ -204,7 +204,7 @@ def test_extxyz_two_frames_round_trip(tmp_path):
                                 (lines[15], lines[16:28], ":velo:R:3:force:R:3")):
         assert _COMMENT.match(header), header
         properties = _PROPERTIES.search(header).group(1)
-        assert properties == "species:S:1:pos:R:3:radius:R:1" + extra
+        assert properties == "species:S:1:pos:R:3:radius:R:1:size_class:I:1" + extra
         width = sum(int(c) for c in properties.split(":")[2::3])
         assert all(len(row.split()) == width for row in body)
         assert 'pbc="F F T"' in header
@@ -226,7 +226,8 @@ def test_extxyz_two_frames_round_trip(tmp_path):
         assert frame["info"] == info
         assert all(type(frame["info"][k]) is type(v) for k, v in info.items())
         np.testing.assert_array_equal(frame["species"],
-                                      np.where(packing.radius == 0.5, "S", "L"))
+                                      np.where(packing.radius == 0.5, "H", "He"))
+        np.testing.assert_array_equal(frame["size_class"], np.where(packing.radius == 0.5, 1, 2))
     np.testing.assert_array_equal(frames[1]["velocity"], velocity)
     np.testing.assert_array_equal(frames[1]["force"], force)
     assert "velocity" not in frames[0]
@@ -238,10 +239,11 @@ def test_extxyz_polydisperse_species_and_bad_fields(tmp_path):
     path = tmp_path / "poly.xyz"
     write_extxyz(path, position, radius, [0, 0], [13, 2], append=False)
     (frame,) = read_extxyz(path)
-    np.testing.assert_array_equal(frame["species"], ["D2", "D0", "D1"] * 2 + ["D2", "D0"])
+    np.testing.assert_array_equal(frame["species"], ["Li", "H", "He"] * 2 + ["Li", "H"])
+    np.testing.assert_array_equal(frame["size_class"], [3, 1, 2] * 2 + [3, 1])
     assert frame["info"] == {}
     write_extxyz(path, position, np.full(8, 0.5), [0, 0], [13, 2], append=False)
-    assert set(read_extxyz(path)[0]["species"]) == {"S"}
+    assert set(read_extxyz(path)[0]["species"]) == {"H"}
     for fields in ({"Lattice": 1}, {"two words": 1}):
         with pytest.raises(ValueError, match="plain identifier"):
             write_extxyz(path, position, radius, [0, 0], [13, 2], comment_fields=fields)

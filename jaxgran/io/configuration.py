@@ -18,16 +18,20 @@ Formats:
 
       N
       Lattice="Lx 0 0 0 Ly 0 0 0 1" Origin="x_lo y_lo -0.5"
-          Properties=species:S:1:pos:R:3:radius:R:1 pbc="F F T" cycle=3 leg=compression
-      S x y 0.0 r
+          Properties=species:S:1:pos:R:3:radius:R:1:size_class:I:1 pbc="F F T" cycle=3
+      H x y 0.0 r 1
       ...
 
   with ``:velo:R:3`` and ``:force:R:3`` appended to ``Properties`` when given. The cell
-  spans the walls in x and y and a unit periodic slab in z (as in the LAMMPS data files);
-  every disk sits at z = 0. Species name the radius classes: ``S`` for the smallest and
-  ``L`` for the other of a bidisperse set (``S`` alone if monodisperse), ``D0``, ``D1``,
-  ... by increasing radius for three or more. Floats are written with ``repr`` (shortest
-  exact round trip).
+  (``Lattice``, rows are cell vectors, and ``Origin``, the corner at the low walls) spans
+  the walls in x and y and a dummy unit periodic slab in z (as in the LAMMPS data files);
+  every disk sits at z = 0. ``species`` are chemical symbols by increasing radius, so that
+  ASE and OVITO accept them: ``H`` for the smallest disks, ``He`` for the next (the large
+  disks of a bidisperse set), ``Li``, ``Be``, ... for more radius classes (``X``, ASE's
+  dummy species, for all of them past 118 classes). ``size_class`` is the same rank as an
+  integer from 1, and ``radius`` the disk radius, which OVITO draws. (Not a ``type``
+  column: OVITO reads ``type`` and ``species`` both as the particle type.) Floats are
+  written with ``repr`` (shortest exact round trip).
 
 Example:
   >>> packing = load_packing("start.data")          # doctest: +SKIP
@@ -186,10 +190,20 @@ def _check_geometry(path, wall_slack, position, radius, mass, lo, hi) -> None:
 # --------------------------------------------------------------------------------------
 
 
-def _species(radius: np.ndarray) -> np.ndarray:
+_ELEMENTS = (
+    "H He Li Be B C N O F Ne Na Mg Al Si P S Cl Ar K Ca Sc Ti V Cr Mn Fe Co Ni Cu Zn Ga "
+    "Ge As Se Br Kr Rb Sr Y Zr Nb Mo Tc Ru Rh Pd Ag Cd In Sn Sb Te I Xe Cs Ba La Ce Pr Nd "
+    "Pm Sm Eu Gd Tb Dy Ho Er Tm Yb Lu Hf Ta W Re Os Ir Pt Au Hg Tl Pb Bi Po At Rn Fr Ra "
+    "Ac Th Pa U Np Pu Am Cm Bk Cf Es Fm Md No Lr Rf Db Sg Bh Hs Mt Ds Rg Cn Nh Fl Mc Lv "
+    "Ts Og"
+).split()
+
+
+def _species(radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Chemical symbols and size classes (from 1) by increasing radius."""
     classes, rank = np.unique(radius, return_inverse=True)
-    names = ["S", "L"] if classes.size <= 2 else [f"D{k}" for k in range(classes.size)]
-    return np.asarray(names)[rank]
+    names = _ELEMENTS[:classes.size] if classes.size <= len(_ELEMENTS) else ["X"] * classes.size
+    return np.asarray(names)[rank], rank + 1
 
 
 def _format_value(key: str, value) -> str:
@@ -243,8 +257,10 @@ def write_extxyz(path, position, radius, lo, hi, *, append=True, comment_fields=
     if position.ndim != 2 or position.shape[1] != 2:
         raise ValueError(f"position must have shape (N, 2), got {position.shape}")
     n = position.shape[0]
-    columns = [position, np.zeros((n, 1)), _column(radius, (n,), "radius")[:, None]]
-    properties = "species:S:1:pos:R:3:radius:R:1"
+    radius = _column(radius, (n,), "radius")
+    species, size_class = _species(radius)
+    columns = [position, np.zeros((n, 1)), radius[:, None]]
+    properties = "species:S:1:pos:R:3:radius:R:1:size_class:I:1"
     for name, value in (("velo", velocity), ("force", force)):
         if value is not None:
             columns += [_column(value, (n, 2), name), np.zeros((n, 1))]
@@ -259,9 +275,9 @@ def write_extxyz(path, position, radius, lo, hi, *, append=True, comment_fields=
     for key, value in (comment_fields or {}).items():
         header += f" {key}={_format_value(key, value)}"
     table = np.hstack(columns)
-    species = _species(table[:, 3])
     lines = [str(n), header]
-    lines += [" ".join([name, *map(_fmt, row)]) for name, row in zip(species, table)]
+    lines += [" ".join([name, *map(_fmt, row[:4]), str(k), *map(_fmt, row[4:])])
+              for name, k, row in zip(species, size_class, table)]
     with open(path, "a" if append else "w", encoding="ascii") as handle:
         handle.write("\n".join(lines) + "\n")
 
@@ -286,8 +302,8 @@ def read_extxyz(path) -> list[dict]:
     Returns:
       One dict per frame: ``species`` (N,) str, ``position`` (N, 2), ``radius`` (N,),
       ``lattice`` (3, 3) (rows are cell vectors), ``origin`` (3,), ``lo``, ``hi`` (2,)
-      (walls), ``pbc`` (3,) bool, ``info`` (the other comment items), and ``velocity`` /
-      ``force`` (N, 2) when the file has them.
+      (walls), ``pbc`` (3,) bool, ``info`` (the other comment items), and ``size_class``
+      (N,) int, ``velocity`` / ``force`` (N, 2) when the file has them.
     """
     with open(path, encoding="ascii") as handle:
         lines = handle.read().splitlines()
@@ -315,6 +331,8 @@ def read_extxyz(path) -> list[dict]:
                  "lattice": lattice, "origin": origin, "lo": origin[:2],
                  "hi": origin[:2] + np.diag(lattice)[:2],
                  "pbc": np.array([v == "T" for v in info.pop("pbc", "F F F").split()])}
+        if "size_class" in columns:
+            frame["size_class"] = columns.pop("size_class")[:, 0]
         for name, key in (("velo", "velocity"), ("force", "force")):
             if name in columns:
                 frame[key] = columns.pop(name)[:, :2]
