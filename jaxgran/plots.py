@@ -206,14 +206,15 @@ def plot_loops(results, *, member: int = 0) -> Figure:
     fig = _figure()
     ax = fig.subplots()
     _zoom(ax, _draw_loops(ax, results, member, range(cycles), lambda n: cmap(norm(n + 1))))
-    bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="cycle $n$")
-    bar.locator = ticker.MaxNLocator(integer=True)
-    bar.update_ticks()
+    if cycles > 1:  # one loop needs no colour scale
+        bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="cycle $n$")
+        bar.locator = ticker.MaxNLocator(integer=True)
+        bar.update_ticks()
     _leg_legend(ax)
     ax.set_xlabel(r"packing fraction $\Phi$")
     ax.set_ylabel(r"pressure $P$ [force/length, reduced units]")
-    ax.set_title(f"{_title(results)}\nmember {member}, cycles 1-{cycles} (Fig. 3)",
-                 fontsize=9)
+    which = f"cycles 1-{cycles}" if cycles > 1 else "cycle 1"
+    ax.set_title(f"{_title(results)}\nmember {member}, {which} (Fig. 3)", fontsize=9)
     return fig
 
 

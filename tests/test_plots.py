@@ -79,6 +79,8 @@ def test_short_runs_plot_and_note_what_is_skipped(cycles, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"{n}.png" for n in figures)
     for note in figures.notes():
         assert "\n" not in note and re.search(r"needs? at least 2 cycles, the run has 1$", note)
+    # a colour bar by cycle from two cycles on; one loop has none
+    assert len(figures["fig3_loops"].axes) == (1 if cycles == 1 else 2)
     if cycles == 1:
         with pytest.raises(NothingToPlot, match="at least 2 cycles"):
             plot_low_high(synthetic_results(1))
