@@ -15,7 +15,7 @@ import numpy as np
 from jaxgran.config import Config
 from jaxgran.contact import ContactModel, contact_params
 from jaxgran.integrate import critical_time_step
-from jaxgran.packing import Packing, random_packing
+from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, random_packing
 from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
 from jaxgran.protocol.ensemble import prepare_ensemble
@@ -83,14 +83,17 @@ def build_packings(config: Config) -> list[Packing]:
         from jaxgran.io.configuration import load_packing
 
         return [load_packing(f) for f in pk.files]
-    radius = None
-    if pk.dispersity == "polydisperse":
-        from jaxgran.packing import polydisperse_radii
-
-        radius = polydisperse_radii(pk.n, pk.diameters)
     return [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect, seed=config.run.seed + k,
-                           size_ratio=pk.size_ratio, radius=radius)
+                           radius=packing_radii(config))
             for k in range(config.run.members)]
+
+
+def packing_radii(config: Config) -> np.ndarray:
+    """(n,) radii of the random packings of ``[packing]`` (bidisperse or polydisperse)."""
+    pk = config.packing
+    if pk.dispersity == "polydisperse":
+        return polydisperse_radii(pk.n, pk.diameters)
+    return bidisperse_radii(pk.n, pk.size_ratio)
 
 
 def build_model(config: Config):

@@ -36,6 +36,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="jaxgran", description="Cyclic uniaxial training of frictional granular disks "
         "(Hertz-Mindlin with tangential history, FIRE relaxation, vmapped ensembles).",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an input error instead of one line")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     run = sub.add_parser("run", help="train an ensemble described by a TOML file",
                          description="Train the ensemble of CONFIG; write DIR/results.npz "
@@ -80,23 +82,28 @@ def main(argv=None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-    from jaxgran.config import ConfigError
+    from jaxgran.errors import UserError
 
     try:
         return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config}[
             args.command](args)
-    except (ConfigError, FileNotFoundError) as err:
-        print(f"jaxgran {args.command}: error: {err}", file=sys.stderr)
+    except (UserError, FileNotFoundError) as err:
+        if args.debug:
+            raise
+        message = " ".join(str(err).split())  # one line, whatever the message held
+        print(f"jaxgran {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 
 def _run(args) -> int:
     from jaxgran.config import Config
-    from jaxgran.runner import run
 
     config = Config.from_toml(args.config)
     if args.cycles is not None:
         config = config.replace(protocol={"n_cycles": args.cycles})
+    from jaxgran.runner import check_inputs, run
+
+    check_inputs(config, args.out, resume=not args.no_resume)  # refused before the banner
     print(f"jaxgran run {args.config} -> {args.out}: {config.members} x {config.packing.n} "
           f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
           f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)

@@ -18,29 +18,11 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import pathlib
 import tomllib
 from typing import Any
 
-
-class ConfigError(ValueError):
-    """A configuration that cannot be run; the message names the key and what to change."""
-
-
-def _check(ok: bool, key: str, value, requirement: str) -> None:
-    if not ok:
-        raise ConfigError(f"{key} = {value!r}: {requirement}")
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
-def _is_real(value) -> bool:
-    return (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value))
+from jaxgran.errors import ConfigError, check, is_int, is_real, suggest
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,17 +50,17 @@ class RunSection:
     skin: float = 0.3
 
     def validate(self):
-        _check(isinstance(self.name, str), "[run].name", self.name, "must be a string")
-        _check(_is_int(self.members) and self.members >= 1, "[run].members", self.members,
-               "must be an integer >= 1")
-        _check(_is_int(self.seed) and self.seed >= 0, "[run].seed", self.seed,
-               "must be an integer >= 0")
-        _check(self.precision in ("float64", "float32"), "[run].precision", self.precision,
-               'must be "float64" or "float32"')
-        _check(_is_int(self.devices) and self.devices >= 0, "[run].devices", self.devices,
-               "must be an integer >= 0 (0: all devices that divide the members)")
-        _check(_is_real(self.skin) and 0 < self.skin <= 2, "[run].skin", self.skin,
-               "must lie in (0, 2] small diameters")
+        check(isinstance(self.name, str), "[run].name", self.name, "must be a string")
+        check(is_int(self.members) and self.members >= 1, "[run].members", self.members,
+              "must be an integer >= 1")
+        check(is_int(self.seed) and self.seed >= 0, "[run].seed", self.seed,
+              "must be an integer >= 0")
+        check(self.precision in ("float64", "float32"), "[run].precision", self.precision,
+              'must be "float64" or "float32"')
+        check(is_int(self.devices) and self.devices >= 0, "[run].devices", self.devices,
+              "must be an integer >= 0 (0: all devices that divide the members)")
+        check(is_real(self.skin) and 0 < self.skin <= 2, "[run].skin", self.skin,
+              "must lie in (0, 2] small diameters")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,22 +89,22 @@ class PackingSection:
     files: tuple = ()
 
     def validate(self):
-        _check(_is_int(self.n) and self.n >= 4, "[packing].n", self.n,
-               "must be an integer >= 4")
-        _check(_is_real(self.phi) and 0.3 <= self.phi <= 0.82, "[packing].phi", self.phi,
-               "must lie in [0.3, 0.82]: the start must be loose (below jamming, ~0.84)")
-        _check(_is_real(self.aspect) and self.aspect > 0, "[packing].aspect", self.aspect,
-               "must be > 0")
-        _check(self.dispersity in ("bidisperse", "polydisperse"), "[packing].dispersity",
-               self.dispersity, 'must be "bidisperse" or "polydisperse"')
-        _check(_is_real(self.size_ratio) and 1 <= self.size_ratio <= 10,
-               "[packing].size_ratio", self.size_ratio, "must lie in [1, 10]")
-        _check(len(self.diameters) >= 1 and all(_is_real(d) and d >= 1
-                                                for d in self.diameters),
-               "[packing].diameters", list(self.diameters),
-               "must be a non-empty list of diameters >= 1 (1 = the small disk)")
-        _check(all(isinstance(f, str) and f for f in self.files), "[packing].files",
-               list(self.files), "must be a list of file paths")
+        check(is_int(self.n) and self.n >= 4, "[packing].n", self.n,
+              "must be an integer >= 4")
+        check(is_real(self.phi) and 0.3 <= self.phi <= 0.82, "[packing].phi", self.phi,
+              "must lie in [0.3, 0.82]: the start must be loose (below jamming, ~0.84)")
+        check(is_real(self.aspect) and self.aspect > 0, "[packing].aspect", self.aspect,
+              "must be > 0")
+        check(self.dispersity in ("bidisperse", "polydisperse"), "[packing].dispersity",
+              self.dispersity, 'must be "bidisperse" or "polydisperse"')
+        check(is_real(self.size_ratio) and 1 <= self.size_ratio <= 10,
+              "[packing].size_ratio", self.size_ratio, "must lie in [1, 10]")
+        check(len(self.diameters) >= 1 and all(is_real(d) and d >= 1
+                                               for d in self.diameters),
+              "[packing].diameters", list(self.diameters),
+              "must be a non-empty list of diameters >= 1 (1 = the small disk)")
+        check(all(isinstance(f, str) and f for f in self.files), "[packing].files",
+              list(self.files), "must be a list of file paths")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,17 +133,17 @@ class ContactSection:
     reset_ratio: float = 0.8
 
     def validate(self):
-        _check(self.normal in ("hertz", "hooke"), "[contact].normal", self.normal,
-               'must be "hertz" or "hooke"')
-        _check(isinstance(self.friction, bool), "[contact].friction", self.friction,
-               "must be true or false")
+        check(self.normal in ("hertz", "hooke"), "[contact].normal", self.normal,
+              'must be "hertz" or "hooke"')
+        check(isinstance(self.friction, bool), "[contact].friction", self.friction,
+              "must be true or false")
         for name in ("k_n", "k_t", "gamma_n", "gamma_t", "mu", "mu_wall"):
-            value = getattr(self, name)
-            minimum_ok = value > 0 if name == "k_n" else value >= 0
-            _check(_is_real(value) and minimum_ok, f"[contact].{name}", value,
-                   "must be > 0" if name == "k_n" else "must be >= 0")
-        _check(_is_real(self.reset_ratio) and 0 < self.reset_ratio <= 1,
-               "[contact].reset_ratio", self.reset_ratio, "must lie in (0, 1]")
+            value = getattr(self, name)  # the type first: "0.1" > 0 would be a TypeError
+            check(is_real(value) and (value > 0 if name == "k_n" else value >= 0),
+                  f"[contact].{name}", value,
+                  "must be a number > 0" if name == "k_n" else "must be a number >= 0")
+        check(is_real(self.reset_ratio) and 0 < self.reset_ratio <= 1,
+              "[contact].reset_ratio", self.reset_ratio, "must lie in (0, 1]")
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -203,30 +185,30 @@ class ProtocolSection:
         self.validate()  # also built directly, as LoadingProtocol, from Python
 
     def validate(self):
-        _check(_is_real(self.p_max) and self.p_max > 0, "[protocol].p_max", self.p_max,
-               "must be > 0")
-        _check(_is_real(self.strain_step) and 0 < self.strain_step < 0.1,
-               "[protocol].strain_step", self.strain_step, "must lie in (0, 0.1)")
-        _check(_is_int(self.n_cycles) and self.n_cycles >= 1, "[protocol].n_cycles",
-               self.n_cycles, "must be an integer >= 1")
-        _check(_is_real(self.p_tolerance) and 0 < self.p_tolerance < 1,
-               "[protocol].p_tolerance", self.p_tolerance, "must lie in (0, 1)")
-        _check(_is_real(self.p_zero) and 0 < self.p_zero < 1, "[protocol].p_zero",
-               self.p_zero, "must lie in (0, 1)")
-        _check(isinstance(self.affine, bool), "[protocol].affine", self.affine,
-               "must be true or false")
-        _check(_is_real(self.loose_growth) and self.loose_growth >= 1,
-               "[protocol].loose_growth", self.loose_growth, "must be >= 1")
-        _check(_is_real(self.loose_max_factor) and self.loose_max_factor >= 1,
-               "[protocol].loose_max_factor", self.loose_max_factor, "must be >= 1")
-        _check(_is_real(self.loose_ceiling) and self.p_zero < self.loose_ceiling < 1,
-               "[protocol].loose_ceiling", self.loose_ceiling, "must lie in (p_zero, 1)")
+        check(is_real(self.p_max) and self.p_max > 0, "[protocol].p_max", self.p_max,
+              "must be > 0")
+        check(is_real(self.strain_step) and 0 < self.strain_step < 0.1,
+              "[protocol].strain_step", self.strain_step, "must lie in (0, 0.1)")
+        check(is_int(self.n_cycles) and self.n_cycles >= 1, "[protocol].n_cycles",
+              self.n_cycles, "must be an integer >= 1")
+        check(is_real(self.p_tolerance) and 0 < self.p_tolerance < 1,
+              "[protocol].p_tolerance", self.p_tolerance, "must lie in (0, 1)")
+        check(is_real(self.p_zero) and 0 < self.p_zero < 1, "[protocol].p_zero",
+              self.p_zero, "must lie in (0, 1)")
+        check(isinstance(self.affine, bool), "[protocol].affine", self.affine,
+              "must be true or false")
+        check(is_real(self.loose_growth) and self.loose_growth >= 1,
+              "[protocol].loose_growth", self.loose_growth, "must be >= 1")
+        check(is_real(self.loose_max_factor) and self.loose_max_factor >= 1,
+              "[protocol].loose_max_factor", self.loose_max_factor, "must be >= 1")
+        check(is_real(self.loose_ceiling) and self.p_zero < self.loose_ceiling < 1,
+              "[protocol].loose_ceiling", self.loose_ceiling, "must lie in (p_zero, 1)")
         for name in ("max_refinements", "max_steps_per_leg"):
             value = getattr(self, name)
-            _check(_is_int(value) and value >= 1, f"[protocol].{name}", value,
-                   "must be an integer >= 1")
-        _check(self.axis in (0, 1) and _is_int(self.axis), "[protocol].axis", self.axis,
-               "must be 0 (x) or 1 (y)")
+            check(is_int(value) and value >= 1, f"[protocol].{name}", value,
+                  "must be an integer >= 1")
+        check(self.axis in (0, 1) and is_int(self.axis), "[protocol].axis", self.axis,
+              "must be 0 (x) or 1 (y)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,6 +230,9 @@ class RelaxSection:
       force_tolerance, absolute_force, kinetic_tolerance: the criteria above.
       max_steps: iteration budget of one relaxation (reaching it is flagged in the rows).
       global_damping: damping rate of ``method = "damped"`` (1 / time).
+      allow_large_overlaps: run on when the largest overlap at P_max exceeds
+        ``jaxgran.checks.MAX_OVERLAP`` (0.05 small diameters), where the Hertz law and the
+        time step are no longer to be trusted (false: such a run is refused).
     """
 
     method: str = "fire"
@@ -258,21 +243,24 @@ class RelaxSection:
     kinetic_tolerance: float = 1e-6
     max_steps: int = 100_000
     global_damping: float = 1.0
+    allow_large_overlaps: bool = False
 
     def validate(self):
-        _check(self.method in ("fire", "damped"), "[relax].method", self.method,
-               'must be "fire" or "damped"')
-        _check(_is_real(self.dt) and 0 < self.dt <= 1, "[relax].dt", self.dt,
-               "must lie in (0, 1] (a fraction of the Verlet bound)")
-        _check(_is_real(self.overlap) and 0 < self.overlap < 0.5, "[relax].overlap",
-               self.overlap, "must lie in (0, 0.5)")
+        check(self.method in ("fire", "damped"), "[relax].method", self.method,
+              'must be "fire" or "damped"')
+        check(is_real(self.dt) and 0 < self.dt <= 1, "[relax].dt", self.dt,
+              "must lie in (0, 1] (a fraction of the Verlet bound)")
+        check(is_real(self.overlap) and 0 < self.overlap < 0.5, "[relax].overlap",
+              self.overlap, "must lie in (0, 0.5)")
         for name in ("force_tolerance", "kinetic_tolerance", "global_damping"):
             value = getattr(self, name)
-            _check(_is_real(value) and value > 0, f"[relax].{name}", value, "must be > 0")
-        _check(_is_real(self.absolute_force) and self.absolute_force >= 0,
-               "[relax].absolute_force", self.absolute_force, "must be >= 0")
-        _check(_is_int(self.max_steps) and self.max_steps >= 1, "[relax].max_steps",
-               self.max_steps, "must be an integer >= 1")
+            check(is_real(value) and value > 0, f"[relax].{name}", value, "must be > 0")
+        check(is_real(self.absolute_force) and self.absolute_force >= 0,
+              "[relax].absolute_force", self.absolute_force, "must be >= 0")
+        check(is_int(self.max_steps) and self.max_steps >= 1, "[relax].max_steps",
+              self.max_steps, "must be an integer >= 1")
+        check(isinstance(self.allow_large_overlaps, bool), "[relax].allow_large_overlaps",
+              self.allow_large_overlaps, "must be true or false")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -290,8 +278,8 @@ class OutputSection:
     def validate(self):
         for name in ("snapshots", "figures"):
             value = getattr(self, name)
-            _check(isinstance(value, bool), f"[output].{name}", value,
-                   "must be true or false")
+            check(isinstance(value, bool), f"[output].{name}", value,
+                  "must be true or false")
 
 
 _SECTIONS = {"run": RunSection, "packing": PackingSection, "contact": ContactSection,
@@ -321,7 +309,7 @@ class Config:
         sections = {}
         for name, table in data.items():
             if name not in _SECTIONS:
-                raise ConfigError(f"unknown section [{name}]{_suggest(name, _SECTIONS)}; "
+                raise ConfigError(f"unknown section [{name}]{suggest(name, _SECTIONS)}; "
                                   f"the sections are {', '.join(f'[{s}]' for s in _SECTIONS)}")
             if not isinstance(table, dict):
                 raise ConfigError(f"[{name}] must be a table of keys, got {table!r}")
@@ -331,16 +319,25 @@ class Config:
     @classmethod
     def from_toml(cls, path) -> "Config":
         path = pathlib.Path(path)
+        if path.is_dir():
+            raise ConfigError(f"configuration file {path} is a folder; give the TOML file")
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_bytes().decode("utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"configuration file {path} does not exist") from None
+        except PermissionError:
+            raise ConfigError(f"configuration file {path} cannot be read (permission "
+                              f"denied)") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path} is not UTF-8 text (byte {err.start}): a TOML file "
+                              f"is UTF-8; save it as such") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{path} is not valid TOML: {err}") from None
-        packing = data.get("packing", {})
-        if isinstance(packing, dict) and packing.get("files"):
-            packing["files"] = [str((path.parent / f).resolve()) if not
-                                pathlib.Path(f).is_absolute() else f for f in packing["files"]]
+        packing = data.get("packing")
+        files = packing.get("files") if isinstance(packing, dict) else None
+        if isinstance(files, list) and all(isinstance(f, str) for f in files):
+            packing["files"] = [f if pathlib.Path(f).is_absolute() else
+                                str((path.parent / f).resolve()) for f in files]
         return cls.from_dict(data, source=str(path))
 
     def to_dict(self) -> dict:
@@ -352,7 +349,7 @@ class Config:
         data = self.to_dict()
         for name, changes in sections.items():
             if name not in _SECTIONS:
-                raise ConfigError(f"unknown section [{name}]{_suggest(name, _SECTIONS)}")
+                raise ConfigError(f"unknown section [{name}]{suggest(name, _SECTIONS)}")
             data[name].update(changes)
         return Config.from_dict(data, source=self.source)
 
@@ -367,7 +364,7 @@ def _build(name: str, table: dict):
     values = {}
     for key, value in table.items():
         if key not in fields:
-            raise ConfigError(f"unknown key [{name}].{key}{_suggest(key, fields)}; the keys of "
+            raise ConfigError(f"unknown key [{name}].{key}{suggest(key, fields)}; the keys of "
                               f"[{name}] are {', '.join(fields)} (see docs/config.md)")
         default = fields[key].default
         if isinstance(default, tuple):
@@ -377,17 +374,12 @@ def _build(name: str, table: dict):
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"[{name}].{key} = {value!r}: must be true or false")
-        elif isinstance(default, float) and _is_int(value):
+        elif isinstance(default, float) and is_int(value):
             value = float(value)
         elif isinstance(default, int) and isinstance(value, float) and value.is_integer():
             value = int(value)
         values[key] = value
     return cls(**values)
-
-
-def _suggest(key, options) -> str:
-    close = difflib.get_close_matches(key, list(options), n=1)
-    return f" (did you mean {close[0]!r}?)" if close else ""
 
 
 def _plain(value: Any):

@@ -111,13 +111,19 @@ def random_packing(n: int, *, phi: float = 0.78, aspect: float = SEED_ASPECT,
     if not aspect > 0:
         raise ValueError(f"aspect={aspect!r} must be > 0")
     radius = bidisperse_radii(n, size_ratio) if radius is None else np.asarray(radius, float)
-    area = np.pi * np.sum(radius**2) / phi
-    lengths = np.array([np.sqrt(area * aspect), np.sqrt(area / aspect)])
+    lengths = box_lengths(radius, phi, aspect)
     rng = np.random.default_rng(seed)
     position = rng.uniform(radius[:, None], lengths[None, :] - radius[:, None], (n, 2))
     position = _remove_overlaps(position, radius, lengths, max_steps)
     return Packing(position=position, radius=radius, mass=np.ones(n), lo=np.zeros(2),
                    hi=lengths, seed=seed)
+
+
+def box_lengths(radius, phi: float, aspect: float) -> np.ndarray:
+    """(2,) box lengths (L_x, L_y) of aspect L_x / L_y holding disks ``radius`` at
+    packing fraction ``phi``: the box of :func:`random_packing`, known before it is made."""
+    area = np.pi * np.sum(np.asarray(radius, float) ** 2) / phi
+    return np.array([np.sqrt(area * aspect), np.sqrt(area / aspect)])
 
 
 def _remove_overlaps(position, radius, lengths, max_steps):

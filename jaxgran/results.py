@@ -31,8 +31,11 @@ import dataclasses
 import json
 import os
 import pathlib
+import zipfile
 
 import numpy as np
+
+from jaxgran.errors import InputError
 
 FORMAT = "jaxgran-results"
 VERSION = 2  # 2: in-flight checkpoints (leaves of the members), rows member by member
@@ -157,22 +160,46 @@ class Results:
     def load(cls, path) -> "Results":
         """Read a results file (or the ``results.npz`` in a folder)."""
         path = _file(path)
-        if not path.exists():
-            raise FileNotFoundError(f"no results file at {path}: run `jaxgran run CONFIG.toml "
-                                    f"--out {path.parent}` first")
-        with np.load(path, allow_pickle=False) as data:
-            header = json.loads(str(data["header"]))
-            if header.get("format") != FORMAT:
-                raise ValueError(f"{path} is not a jaxgran results file")
-            if header.get("version", 0) > VERSION:
-                raise ValueError(f"{path} has results format version {header['version']}; "
-                                 f"this jaxgran reads up to {VERSION}: upgrade jaxgran")
-            rows = {k[4:]: data[k] for k in data.files if k.startswith("row_")}
-            table = {k[6:]: data[k] for k in data.files if k.startswith("cycle_")}
-            checkpoint = {k[11:]: data[k] for k in data.files if k.startswith("checkpoint_")}
-            keys = _unflatten_keys(data, header["members"])
+        if not path.is_file():
+            raise InputError(f"no results file at {path}: run `jaxgran run CONFIG.toml "
+                             f"--out {path.parent}` first")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = _header(path, data)
+                rows = {k[4:]: data[k] for k in data.files if k.startswith("row_")}
+                table = {k[6:]: data[k] for k in data.files if k.startswith("cycle_")}
+                checkpoint = {k[11:]: data[k] for k in data.files
+                              if k.startswith("checkpoint_")}
+                keys = _unflatten_keys(data, int(header["members"]))
+        except InputError:
+            raise
+        except (OSError, EOFError, ValueError, KeyError, IndexError, TypeError,
+                zipfile.BadZipFile) as exc:  # a torn, truncated or foreign archive
+            lines = str(exc).strip().splitlines() or [type(exc).__name__]
+            raise InputError(f"{path} is not a readable jaxgran results file ({lines[0]}); "
+                             f"delete it or choose another folder") from exc
         return cls(header=header, rows=rows, table=table, contact_keys=keys,
                    checkpoint=checkpoint or None)
+
+
+def _header(path, data) -> dict:
+    """The JSON header of an open archive, checked to be a jaxgran results header."""
+    if "header" not in data.files:
+        raise InputError(f"{path} is not a jaxgran results file (no header); it was written "
+                         f"by another program: choose another folder")
+    header = json.loads(str(data["header"]))
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise InputError(f"{path} is not a jaxgran results file (format "
+                         f"{header.get('format') if isinstance(header, dict) else None!r}); "
+                         f"choose another folder")
+    if not isinstance(header.get("version"), int) or header["version"] > VERSION:
+        raise InputError(f"{path} has results format version {header.get('version')!r}; "
+                         f"this jaxgran reads up to {VERSION}: upgrade jaxgran")
+    for key in ("members", "config", "cycles_done"):
+        if key not in header:
+            raise InputError(f"{path}: the header lacks {key!r}; the file is damaged or "
+                             f"from an unfinished write: delete it or choose another folder")
+    return header
 
 
 # (field, column title, format of the mean) of the HTML table

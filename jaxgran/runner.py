@@ -23,8 +23,11 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran._dataclass import replace
-from jaxgran.build import build
-from jaxgran.config import Config, ConfigError
+from jaxgran.build import build, build_packings
+from jaxgran.checks import input_digest, preflight, resume_mismatch, start_above_error
+from jaxgran.checks import watch_overlaps
+from jaxgran.config import Config
+from jaxgran.errors import ConfigError, InputError
 from jaxgran.engine import check_relax_config, stack_pair_lists
 from jaxgran.neighbors import PairListFns
 from jaxgran.progress import Progress
@@ -32,6 +35,7 @@ from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, progress_info, warn_flags
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
 from jaxgran.protocol.drive import start_members
+from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
 from jaxgran.results import FORMAT, UNITS, VERSION, Results
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
@@ -57,16 +61,18 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
       The :class:`~jaxgran.results.Results` (``header["complete"]`` is True).
 
     Raises:
-      ConfigError: float64 requested without ``jax_enable_x64``, or ``out`` holds a run of
-        another configuration.
+      ConfigError: float64 requested without ``jax_enable_x64``; ``out`` holds a run of
+        another configuration or of changed packing files (named); a check of
+        :func:`jaxgran.checks.preflight` failed; the overlap at P_max grew beyond
+        :data:`jaxgran.checks.MAX_OVERLAP` (the finished cycles are saved first).
+      InputError: an unreadable packing file or results file, or ``out`` is a file.
     """
-    check_precision(config)
     out = None if out is None else pathlib.Path(out)
-    previous = _previous(config, out, resume)
+    previous, packings = check_inputs(config, out, resume=resume)
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
         return previous
     t0 = time.time()
-    r = build(config)
+    r = build(config, packings)
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
     rows_before, keys_before = None, [[] for _ in r.packings]
@@ -130,6 +136,14 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
 
     def on_chunk(members_now, record):
         recorder.add(record)
+        above = np.flatnonzero(np.asarray(members_now.error) == STARTS_ABOVE_P_MAX)
+        if above.size:  # the start relaxed above P_max: a user error, not a failure
+            k = int(above[0])
+            raise start_above_error(config, k, float(np.asarray(members_now.last.pressure)[k]))
+        too_large = watch_overlaps(config, header, record.turns, r.packings)
+        if too_large is not None:  # save what is done, then refuse to go on
+            save(members_now, saved["done"])
+            raise too_large
         info = progress_info(members_now, n_cycles)
         done = int(min(info["cycle"].min(), n_cycles))
         finished = any(leg == DECOMPRESS for _, _, leg, *_ in record.turns)
@@ -150,6 +164,26 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         result, _ = save(members, n_cycles)
     warn_flags(result.rows, config.protocol)
     return result
+
+
+def check_inputs(config: Config, out=None, *, resume: bool = True):
+    """Every check of ``run(config, out)`` that needs no compiled code, in the order it
+    makes them; nothing is written.
+
+    Returns:
+      ``(previous, packings)``: the results already in ``out`` (None if there are none) and
+      the packings of ``[packing].files`` (None for random packings, built later).
+
+    Raises:
+      ConfigError, InputError: naming the key or the file, and what to change.
+    """
+    check_precision(config)
+    packings = build_packings(config) if config.packing.files else None
+    notes = preflight(config, packings)  # what is wrong with the run itself comes first
+    previous = _previous(config, None if out is None else pathlib.Path(out), resume)
+    for note in notes:  # only once nothing is refused
+        warnings.warn(note, RuntimeWarning, stacklevel=3)
+    return previous, packings
 
 
 def checkpoint(members) -> dict:
@@ -240,20 +274,17 @@ def check_precision(config: Config) -> None:
                       f"float64 or force_tolerance >= 1e-3", RuntimeWarning, stacklevel=3)
 
 
-def _same_run(a: dict, b: dict) -> bool:
-    """Equal configurations up to the number of cycles (a run can be extended)."""
-    strip = [{**c, "protocol": {k: v for k, v in c["protocol"].items() if k != "n_cycles"}}
-             for c in (a, b)]
-    return strip[0] == strip[1]
-
-
 def _previous(config: Config, out, resume: bool):
+    if out is not None and out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} is a file, not a folder; choose a folder")
     if out is None or not (out / "results.npz").exists():
         return None
     previous = Results.load(out)
-    if not _same_run(previous.header.get("config", {}), config.to_dict()):
-        raise ConfigError(f"{out} holds a run of another configuration; choose a new --out "
-                          f"folder or delete {out / 'results.npz'}")
+    changed = resume_mismatch(previous.header, config)
+    if changed is not None:
+        raise ConfigError(f"{out} holds a run of another configuration ({changed}); to start "
+                          f"afresh choose another --out folder or delete "
+                          f"{out / 'results.npz'}")
     if previous.cycles_done < config.protocol.n_cycles and not resume:
         raise ConfigError(f"{out} holds a run of {previous.cycles_done} cycles; resume it (the "
                           f"default) or choose a new --out folder")
@@ -266,6 +297,7 @@ def _header(config: Config, packings, relaxation, bound, previous) -> dict:
         header["config"] = config.to_dict()  # n_cycles may have grown (an extension)
         header["wall_time_before_s"] = header.get("wall_time_s", 0.0)
         header["resumed"] = header.get("resumed", []) + [_now()]
+        header.setdefault("inputs", input_digest(config))  # a header of an older jaxgran
         return header
     relax = {k: getattr(relaxation, k) for k in ("dt_start", "dt_max", "dt") if
              hasattr(relaxation, k)}
@@ -275,7 +307,7 @@ def _header(config: Config, packings, relaxation, bound, previous) -> dict:
                  max_steps=tol.max_steps, verlet_bound=bound)
     return dict(
         format=FORMAT, version=VERSION, units=UNITS, config=config.to_dict(),
-        config_file=config.source, members=len(packings), n=int(packings[0].radius.size),
+        config_file=config.source, inputs=input_digest(config), members=len(packings), n=int(packings[0].radius.size),
         seeds=[p.seed for p in packings], precision=config.run.precision,
         relaxation=relax, box=[np.asarray(p.hi - p.lo).tolist() for p in packings],
         jaxgran=_version(), jax=jax.__version__, numpy=np.__version__,
@@ -306,11 +338,13 @@ def _write_snapshots(folder, positions, rows, packings):
             phi = float(rows["phi"][sel][-1]) if sel.any() else float("nan")
             pk = packings[k]
             write_extxyz(folder / f"member_{k:02d}.xyz", x, pk.radius, lo, hi, append=True,
-                         comment_fields=dict(member=k, seed=pk.seed, cycle=c + 1,
+                         comment_fields=dict(member=k, cycle=c + 1,
                                              leg="compression" if leg == COMPRESS
                                              else "decompression",
                                              point="P_max" if leg == COMPRESS else "P_zero",
-                                             P=p, phi=phi, units="reduced"))
+                                             P=p, phi=phi, units="reduced",
+                                             # a packing read from a file has no seed
+                                             **({} if pk.seed is None else {"seed": pk.seed})))
 
 
 def _summary(table: dict, n: int) -> str:

@@ -45,9 +45,11 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import zipfile
 
 import numpy as np
 
+from jaxgran.errors import InputError
 from jaxgran.io.lammps import read_data
 from jaxgran.packing import Packing
 
@@ -123,61 +125,87 @@ def load_packing(path, *, wall_slack: float = WALL_SLACK) -> Packing:
       A :class:`~jaxgran.packing.Packing` of float64 arrays.
 
     Raises:
-      ValueError: naming the file and what is wrong: missing arrays, wrong shapes,
-        non-finite values, radius or mass <= 0, ``hi <= lo``, or a disk not between the
-        walls (by more than ``wall_slack``).
+      InputError: (a ``ValueError``) naming the file and what is wrong: no such file, not
+        a readable ``.npz`` or data file, missing arrays, wrong shapes, fewer than 2
+        disks, non-finite values, radius or mass <= 0, ``hi <= lo``, or a disk not between
+        the walls (by more than ``wall_slack``).
     """
     path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise InputError(f"{path}: no such packing file" if not os.path.exists(path) else
+                         f"{path}: is not a file; a packing is a .npz or LAMMPS data file")
     if path.endswith(".npz"):
-        with np.load(path, allow_pickle=False) as data:
-            missing = [key for key in _REQUIRED if key not in data.files]
-            if missing:
-                raise ValueError(f"{path}: missing array(s) {', '.join(missing)}; a packing "
-                                 f"file needs {', '.join(_REQUIRED)} (mass, seed optional)")
-            fields = {key: np.asarray(data[key], dtype=np.float64) for key in _REQUIRED}
-            fields["mass"] = (np.asarray(data["mass"], dtype=np.float64)
-                              if "mass" in data.files else None)
-            seed = int(data["seed"]) if "seed" in data.files else None
+        fields, seed = _read_npz(path)
     else:
         try:
             data = read_data(path)
-        except (ValueError, IndexError) as exc:
-            raise ValueError(f"{path}: not a readable LAMMPS data file ({exc}); packings "
-                             "are read from .npz or atom_style sphere data files") from exc
+        except (ValueError, IndexError) as exc:  # UnicodeDecodeError is a ValueError
+            raise InputError(f"{path}: not a readable LAMMPS data file ({_first_line(exc)}); "
+                             "packings are read from .npz or atom_style sphere data "
+                             "files") from exc
         fields = {"position": data["positions"], "radius": data["radii"],
                   "lo": data["box_lo"], "hi": data["box_hi"], "mass": data["masses"]}
         seed = None
     position = fields["position"]
     if position.ndim != 2 or position.shape[1] != 2:
-        raise ValueError(f"{path}: position must have shape (N, 2), got {position.shape}")
+        raise InputError(f"{path}: position must have shape (N, 2), got {position.shape}")
     n = position.shape[0]
+    if n < 2:
+        raise InputError(f"{path}: holds {n} disk(s); a packing needs at least 2")
     if fields["mass"] is None:
         fields["mass"] = np.ones(n)
     for key, shape in (("radius", (n,)), ("mass", (n,)), ("lo", (2,)), ("hi", (2,))):
         if fields[key].shape != shape:
-            raise ValueError(f"{path}: {key} must have shape {shape} to match {n} disks, "
+            raise InputError(f"{path}: {key} must have shape {shape} to match {n} disks, "
                              f"got {fields[key].shape}")
     for key, value in fields.items():
         if not np.all(np.isfinite(value)):
-            raise ValueError(f"{path}: {key} has non-finite values (nan or inf)")
+            bad = np.flatnonzero(~np.isfinite(value.reshape(value.shape[0], -1)).all(-1))
+            raise InputError(f"{path}: {key} has non-finite values (nan or inf), e.g. entry "
+                             f"{bad[0]}; every value must be a finite number")
     _check_geometry(path, wall_slack, **fields)
     return Packing(seed=seed, **fields)
+
+
+def _read_npz(path):
+    """``(fields, seed)`` of a packing ``.npz``; :class:`InputError` for anything else."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [key for key in _REQUIRED if key not in data.files]
+            if missing:
+                raise InputError(f"{path}: missing array(s) {', '.join(missing)}; a packing "
+                                 f"file needs {', '.join(_REQUIRED)} (mass, seed optional)")
+            fields = {key: np.asarray(data[key], dtype=np.float64) for key in _REQUIRED}
+            fields["mass"] = (np.asarray(data["mass"], dtype=np.float64)
+                              if "mass" in data.files else None)
+            seed = int(data["seed"]) if "seed" in data.files else None
+    except InputError:
+        raise
+    except (OSError, EOFError, ValueError, TypeError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{path}: not a readable packing .npz ({_first_line(exc)}); write "
+                         "it with jaxgran.io.save_packing or numpy.savez") from exc
+    return fields, seed
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
 
 
 def _check_geometry(path, wall_slack, position, radius, mass, lo, hi) -> None:
     for key, value in (("radius", radius), ("mass", mass)):
         bad = np.flatnonzero(value <= 0)
         if bad.size:
-            raise ValueError(f"{path}: {key} must be > 0, but disk {bad[0]} has {key} "
+            raise InputError(f"{path}: {key} must be > 0, but disk {bad[0]} has {key} "
                              f"{value[bad[0]]!r} ({bad.size} disk(s) in all)")
     if np.any(hi <= lo):
-        raise ValueError(f"{path}: walls hi={hi.tolist()} must exceed lo={lo.tolist()} in "
+        raise InputError(f"{path}: walls hi={hi.tolist()} must exceed lo={lo.tolist()} in "
                          "both x and y; swap or fix the box bounds")
     outside = np.flatnonzero(np.any((position - radius[:, None] < lo - wall_slack)
                                     | (position + radius[:, None] > hi + wall_slack), axis=1))
     if outside.size:
         i = outside[0]
-        raise ValueError(
+        raise InputError(
             f"{path}: {outside.size} disk(s) not inside the walls [{lo.tolist()}, "
             f"{hi.tolist()}], e.g. disk {i} at {position[i].tolist()} with radius "
             f"{radius[i]!r}; move the disks inside or widen the walls so that "

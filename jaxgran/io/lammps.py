@@ -257,7 +257,13 @@ def read_data(path) -> dict:
     rows = sections["Atoms"]
     if n_atoms is not None and len(rows) != n_atoms:
         raise ValueError(f"{path}: header says {n_atoms} atoms, Atoms section has {len(rows)}")
+    short = [k for k, r in enumerate(rows) if len(r) < 7]
+    if short:
+        raise ValueError(f"{path}: Atoms line {short[0] + 1} has {len(rows[short[0]])} "
+                         "values; atom_style sphere needs id type diameter density x y z")
     ids = np.array([int(r[0]) for r in rows], dtype=np.int64)
+    if np.unique(ids).size != ids.size:
+        raise ValueError(f"{path}: atom ids repeat in the Atoms section")
     order = np.argsort(ids, kind="stable")
     types = np.array([int(r[1]) for r in rows], dtype=np.int64)[order]
     table = np.array([[float(v) for v in r[2:6]] for r in rows], dtype=np.float64)[order]
