@@ -16,6 +16,7 @@ import argparse
 import json
 import pathlib
 import sys
+import warnings
 
 EPILOG = """\
 examples:
@@ -103,7 +104,9 @@ def _run(args) -> int:
         config = config.replace(protocol={"n_cycles": args.cycles})
     from jaxgran.runner import check_inputs, run
 
-    check_inputs(config, args.out, resume=not args.no_resume)  # refused before the banner
+    with warnings.catch_warnings():  # refusals before the banner; run() gives the warnings
+        warnings.simplefilter("ignore")
+        check_inputs(config, args.out, resume=not args.no_resume)
     print(f"jaxgran run {args.config} -> {args.out}: {config.members} x {config.packing.n} "
           f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
           f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)
