@@ -355,6 +355,26 @@ def test_packing_already_above_p_max_is_refused_before_relaxing(done, folder, ca
     checks.check_start_pressure(config.replace(protocol={"p_max": 2 * p}), start, "pmax.npz")
 
 
+def test_packing_that_relaxes_above_p_max_is_a_one_line_error(done, tmp_path, capsys):
+    """Defect 11, the case that needs a relaxation: the P_max snapshot with its tangential
+    histories lost is not checked early (its normal forces are out of balance by up to
+    mu F_n per contact, and P is within 10 % of p_max); after the first relaxation it is
+    refused as a user error naming the file and [protocol].p_max, not a traceback."""
+    frame = read_extxyz(done[1] / "snapshots" / "member_00.xyz")[0]
+    save_packing(tmp_path / "dense.npz", jg.Packing(
+        position=frame["position"], radius=frame["radius"], mass=np.ones(N), lo=frame["lo"],
+        hi=frame["hi"]))
+    p_max = 0.95 * frame["info"]["P"]
+    toml = tmp_path / "dense.toml"
+    toml.write_text(BASE.replace('files = ["a.npz", "b.data"]', 'files = ["dense.npz"]')
+                    .replace("p_max = 10.0", f"p_max = {p_max!r}"))
+    code, err = _cli(["run", toml, "--out", tmp_path / "out", "--quiet"], "api", capsys)
+    assert code == 2 and "Traceback" not in err, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("jaxgran run: error: ") and "dense.npz" in last, last
+    assert "[protocol].p_max" in last and "relaxes to P" in last, last
+
+
 # --------------------------------------------------------------------------------------
 # results folders
 # --------------------------------------------------------------------------------------
@@ -494,6 +514,22 @@ def test_run_from_files_without_seed_saves_and_writes_snapshots(done):
     without = read_extxyz(out / "snapshots" / "member_01.xyz")
     assert [f["info"]["seed"] for f in with_seed] == [11, 11]
     assert all("seed" not in f["info"] for f in without) and len(without) == 2
+
+
+def test_results_are_saved_before_the_snapshots(done, tmp_path, monkeypatch):
+    """Defect 1: a failure while writing a snapshot comes after the results are saved, so
+    it costs no finished work."""
+    import jaxgran.io.configuration as configuration
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(configuration, "write_extxyz", broken)
+    with pytest.raises(OSError, match="disk full"):
+        run(Config.from_toml(done[0] / "run.toml"), tmp_path, progress=False)
+    saved = Results.load(tmp_path)
+    finished = saved.rows["leg"] == 1  # rows of a decompression: a member finished cycle 1
+    assert saved.checkpoint is not None and finished.any()
 
 
 def test_fresh_run_replaces_old_snapshots(done):
