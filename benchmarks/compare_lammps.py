@@ -76,7 +76,7 @@ from jaxgran.io.lammps import granular_input_script, write_data  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices  # noqa: E402
 
-LAW = dict(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
+LAW = dict(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3)
 SKIN = 0.3
 
 
@@ -105,13 +105,13 @@ def initial_velocities(packings, scale=1e-3):
 
 def time_step(packing):
     model = jg.ContactModel()
-    params = jg.contact_params(**LAW)
+    params = jg.contact_params(**LAW, mu_wall=LAW["mu"])  # LAMMPS's walls use the pair's mu
     return 0.05 * jg.critical_time_step(model, params, jg.make_particles(packing.radius), 0.01)
 
 
 def jaxgran_throughput(packings, velocities, dt, steps, dtype, devices):
     model = jg.ContactModel()
-    params = jg.contact_params(**LAW, dtype=dtype)
+    params = jg.contact_params(**LAW, mu_wall=LAW["mu"], dtype=dtype)
     pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=dtype, skin=SKIN)
     state = replace(state, velocity=jnp.asarray(np.stack(velocities), dtype))
     if len(devices) > 1:

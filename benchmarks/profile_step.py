@@ -10,6 +10,11 @@ remap; and a full batched Verlet step (``verlet_step_batch``) against plain ``vm
 consecutive stages are what each stage costs.
 
     python benchmarks/profile_step.py [--members 10] [--n 1000] [--iterations 200]
+        [--skin 0.3] [--pair-headroom 1.2] [--one-cutoff] [--stages a,b,...]
+
+``--one-cutoff`` lists every pair within ``2 R_max + skin`` (the list before issue 13)
+instead of the per-species ``R_i + R_j + skin``; ``--pair-headroom`` is the slots' head-room
+over the pairs within reach.
 
 Float64, Hertz-Mindlin, mu = 0.3, Phi = 0.84 squeezed 0.5 %; one CPU device (pin it with
 ``taskset -c 0`` for a single-core figure).
@@ -18,6 +23,7 @@ Float64, Hertz-Mindlin, mu = 0.3, Phi = 0.84 squeezed 0.5 %; one CPU device (pin
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -33,6 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import jaxgran as jg  # noqa: E402
 from compare_lammps import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import _force_vectors, pair_contacts, wall_contacts  # noqa: E402
+from jaxgran.engine import stack_pair_lists  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 
 
@@ -41,15 +48,28 @@ def main():
     parser.add_argument("--members", type=int, default=10)
     parser.add_argument("--n", type=int, default=1000)
     parser.add_argument("--iterations", type=int, default=200)
+    parser.add_argument("--skin", type=float, default=0.3)
+    parser.add_argument("--pair-headroom", type=float, default=1.2)
+    parser.add_argument("--one-cutoff", action="store_true")
+    parser.add_argument("--stages", default="", help="comma-separated stage numbers (0-based)")
     args = parser.parse_args()
     b, n, k_iter = args.members, args.n, args.iterations
     model = jg.ContactModel()
     params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
     packings = dense_packings(n, b)
-    pair_fns, system, state = prepare_ensemble(model, params, packings)
+    pair_fns, system, state = prepare_ensemble(model, params, packings, skin=args.skin)
+    pair_fns = dataclasses.replace(pair_fns, pair_headroom=args.pair_headroom)
+    positions = list(state.position)
+    lists = [pair_fns.allocate(x, radius=None if args.one_cutoff else p.radius)
+             for x, p in zip(positions, packings)]
+    state = dataclasses.replace(state, pairs=stack_pair_lists(pair_fns, positions, lists))
     dt = time_step(packings[0])
-    print(f"{b} x {n} disks, pair capacity {state.pairs.capacity} per member, "
-          f"backend {jax.default_backend()}, {os.cpu_count()} cores")
+    within = float(jnp.mean(state.pairs.needed)) / n
+    print(f"{b} x {n} disks, skin {args.skin}, "
+          f"{'one cutoff 2 R_max' if args.one_cutoff else 'per-species cutoff R_i + R_j'}"
+          f" + skin: {within:.2f} pairs within reach per disk, {state.pairs.capacity / n:.2f} "
+          f"slots per disk (head-room {args.pair_headroom}); backend "
+          f"{jax.default_backend()}, {os.cpu_count()} cores")
 
     def pairs_of(sy, st, eps):
         return pair_contacts(model, sy.params, sy.particles, st.position + eps, st.velocity,
@@ -135,7 +155,10 @@ def main():
         ("vmap(verlet_step) (rebuilds always)", vmapped_step),
     ]
     print(f"{'stage':38s} {'ms per call':>12s} {'particle-its/s':>15s}")
-    for name, fn in stages:
+    chosen = {int(k) for k in args.stages.split(",") if k}
+    for number, (name, fn) in enumerate(stages):
+        if chosen and number not in chosen:
+            continue
         g = jax.jit(fn)
         jax.block_until_ready(g(system, state))
         best = float("inf")

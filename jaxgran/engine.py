@@ -17,7 +17,7 @@ import numpy as np
 from jaxgran._dataclass import replace
 from jaxgran.contact import ContactModel
 from jaxgran.integrate import check_time_step, verlet_step
-from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.neighbors import Capacity, PairList, PairListFns
 from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one
 from jaxgran.state import State, System
 from jaxgran import status as st
@@ -138,13 +138,12 @@ def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> Pair
 
 def stack_pair_lists(pair_fns: PairListFns, positions, lists) -> PairList:
     """Reallocate ``lists`` to one common capacity and stack them for ``vmap``."""
-    caps = [PairListFns.capacities(p) for p in lists]
-    capacity = max(c[0] for c in caps)
-    cell = max(c[1] for c in caps)
-    same = [pair_fns.allocate(x, previous=p, min_capacity=capacity, min_cell_capacity=cell,
-                              history_dtype=p.history.dtype)
+    room = Capacity()
+    for p in lists:
+        room = room.union(PairListFns.capacity(p))
+    same = [pair_fns.allocate(x, previous=p, room=room, history_dtype=p.history.dtype)
             for x, p in zip(positions, lists)]
-    caps = {PairListFns.capacities(p) for p in same}
+    caps = {PairListFns.capacity(p) for p in same}
     if len(caps) != 1:  # a member grew past the others while reallocating: once more
         return stack_pair_lists(pair_fns, positions, same)
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *same)

@@ -4,8 +4,16 @@ jax-md's ``OrderedSparse`` list stores each pair once (i < j) in a fixed-capacit
 When it is rebuilt, slots are reordered; the tangential history of a contact lives in the
 slot, so after every rebuild it is *remapped by pair key* ``i * N + j`` (sort the old keys,
 binary-search the new ones). A contact that survives a rebuild keeps its history exactly.
-No contact can leave the list while touching: the list holds every pair within
-``2 R_max + skin`` and is rebuilt before any disk moves more than ``skin / 2``.
+No contact can leave the list while touching: the list holds every pair whose centres lie
+within ``R_i + R_j + skin`` (LAMMPS's per-species cutoff) and is rebuilt before any disk
+moves more than ``skin / 2``, so a pair left out needs both disks to close a gap of more
+than ``skin`` before it can touch.
+
+Two buffers: jax-md's list finds the candidates within one cutoff ``2 R_max + skin`` (cost
+paid at a rebuild only); the pairs within their own cutoff are then compacted, in key
+order, into the slots the force kernel loops over at every evaluation. Those slots carry
+less head-room (``pair_headroom``) than jax-md's buffer: every slot costs a full contact
+evaluation, used or not.
 
 Overflow of jax-md's fixed buffers (neighbour or cell list) sets a sticky flag inside
 ``jit``; the host then reallocates with more room and redoes the work
@@ -38,6 +46,9 @@ class PairList:
       reference_position: (N, 2) positions at the last rebuild.
       overflow: () bool, sticky: a buffer overflowed since allocation.
       rebuilds: () int, number of rebuilds since allocation.
+      radius: (N,) disk radii: a pair is listed within ``R_i + R_j + skin``.
+      needed: () int, the most pairs within reach at any rebuild since allocation (what a
+        reallocation after an overflow of the slots must hold).
       neighbors: the jax-md ``NeighborList`` (None for the all-pairs reference).
     """
 
@@ -46,11 +57,33 @@ class PairList:
     reference_position: jnp.ndarray
     overflow: jnp.ndarray
     rebuilds: jnp.ndarray
+    radius: jnp.ndarray
+    needed: jnp.ndarray
     neighbors: object = None
 
     @property
     def capacity(self) -> int:
         return self.idx.shape[-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Capacity:
+    """The static buffer sizes of a pair list (one shape for every member of a batch).
+
+    Attributes:
+      pairs: slots of the pair list, what the force kernel loops over.
+      candidates: jax-md's neighbour buffer (pairs within ``2 R_max + skin``); 0 if none.
+      cells: jax-md's cell-list capacity; 0 if none.
+    """
+
+    pairs: int = 0
+    candidates: int = 0
+    cells: int = 0
+
+    def union(self, other: "Capacity") -> "Capacity":
+        """The larger of each size."""
+        return Capacity(*(max(a, b) for a, b in zip(dataclasses.astuple(self),
+                                                    dataclasses.astuple(other))))
 
 
 def pair_keys(idx: jnp.ndarray, num_particles: int) -> jnp.ndarray:
@@ -105,6 +138,8 @@ class PairListFns:
       mode: ``"skin"`` (rebuild when needed), ``"always"`` (rebuild every update) or
         ``"all_pairs"`` (a fixed list of all N(N-1)/2 pairs: the O(N^2) reference for tests).
       capacity_multiplier: head-room of the jax-md buffers at allocation.
+      pair_headroom: head-room of the pair slots over the pairs within reach at allocation
+        (or at the overflow that a reallocation answers).
     """
 
     box: tuple
@@ -113,28 +148,32 @@ class PairListFns:
     skin: float = 0.3
     mode: ListMode = "skin"
     capacity_multiplier: float = 1.5
+    pair_headroom: float = 1.2
 
     def __post_init__(self):
         if self.mode not in ("skin", "always", "all_pairs"):
             raise ValueError(f"pair-list mode {self.mode!r}: use 'skin', 'always' or 'all_pairs'")
         if not self.skin > 0:
             raise ValueError(f"neighbour skin {self.skin!r} must be > 0")
+        if not self.pair_headroom >= 1:
+            raise ValueError(f"pair_headroom {self.pair_headroom!r} must be >= 1")
 
     def _jax_md_fns(self):
         return _jax_md_neighbor_fns(tuple(float(x) for x in self.box),
                                     float(self.max_diameter + self.skin),
                                     float(self.capacity_multiplier))
 
-    def allocate(self, position, *, previous: PairList | None = None,
-                 min_capacity: int = 0, min_cell_capacity: int = 0,
-                 history_dtype=None) -> PairList:
+    def allocate(self, position, *, radius=None, previous: PairList | None = None,
+                 room: Capacity = Capacity(), history_dtype=None) -> PairList:
         """Build a list for ``position`` on the host (not inside ``jit``).
 
         Args:
           position: (N, 2) positions.
+          radius: (N,) radii (default: those of ``previous``, else ``max_diameter / 2`` for
+            every disk, one cutoff for all pairs).
           previous: a list whose history is carried over by pair key (reallocation).
-          min_capacity: pair capacity at least this large (to share one shape in a batch).
-          min_cell_capacity: cell-list capacity at least this large (same purpose).
+          room: buffer sizes at least this large (to share one shape in a batch, or to
+            answer an overflow).
           history_dtype: dtype of the history (default: that of ``position``).
 
         Returns:
@@ -145,21 +184,26 @@ class PairListFns:
         if n * (n + 1) >= np.iinfo(np.int32).max and not jax.config.jax_enable_x64:
             raise ValueError(f"N={n} disks need 64-bit pair keys: enable jax_enable_x64")
         dtype = history_dtype or position.dtype
+        if radius is None:
+            radius = (previous.radius if previous is not None
+                      else jnp.full(n, 0.5 * self.max_diameter, position.dtype))
+        radius = jnp.asarray(radius, position.dtype)
         if self.mode == "all_pairs":
             i, j = np.triu_indices(n, k=1)
             idx = np.stack([i, j]).astype(np.int32)
-            if idx.shape[1] < min_capacity:
-                pad = np.full((2, min_capacity - idx.shape[1]), n, np.int32)
+            if idx.shape[1] < room.pairs:
+                pad = np.full((2, room.pairs - idx.shape[1]), n, np.int32)
                 idx = np.concatenate([idx, pad], axis=1)
             idx = jnp.asarray(idx)
+            needed = jnp.asarray(n * (n - 1) // 2, jnp.int32)
             nbrs = None
         else:
             nbrs = _shared_cell_list(self._jax_md_fns().allocate(self._shift(position)),
                                      self.box, self.capacity_multiplier)
-            capacity = max(nbrs.max_occupancy, min_capacity)
+            capacity = max(nbrs.max_occupancy, room.candidates)
             cell_capacity = nbrs.cell_list_capacity
             if cell_capacity is not None:
-                cell_capacity = max(cell_capacity, min_cell_capacity)
+                cell_capacity = max(cell_capacity, room.cells)
             while (nbrs.did_buffer_overflow or capacity != nbrs.max_occupancy
                    or cell_capacity != nbrs.cell_list_capacity):
                 code = int(nbrs.error.code)
@@ -168,41 +212,84 @@ class PairListFns:
                 if cell_capacity is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
                     cell_capacity = 2 * cell_capacity
                 nbrs = _resize(nbrs, capacity, cell_capacity, self._shift(position))
-            idx = _canonical(nbrs.idx, n)
+            candidates = _canonical(nbrs.idx, n)
+            needed = jnp.sum(self._within_reach(candidates, position, radius)).astype(jnp.int32)
+            slots = max(int(np.ceil(int(needed) * self.pair_headroom)), room.pairs, 1)
+            idx, _ = self._compact(candidates, position, radius, slots)
         history = jnp.zeros(idx.shape[1], dtype)
         if previous is not None:
             history = remap_history(previous.idx, previous.history, idx, n).astype(dtype)
         return PairList(idx=idx, history=history, reference_position=position,
                         overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
-                        neighbors=nbrs)
+                        radius=radius, needed=needed, neighbors=nbrs)
 
     @staticmethod
-    def capacities(pairs: PairList) -> tuple[int, int]:
-        """(pair capacity, cell-list capacity or 0) of a list."""
+    def capacity(pairs: PairList) -> Capacity:
+        """The buffer sizes of a list (one member or a stacked batch: they are static)."""
         nbrs = pairs.neighbors
-        cell = 0 if nbrs is None or nbrs.cell_list_capacity is None else nbrs.cell_list_capacity
-        return pairs.capacity, cell
+        if nbrs is None:
+            return Capacity(pairs=pairs.capacity)
+        return Capacity(pairs=pairs.capacity, candidates=int(nbrs.max_occupancy),
+                        cells=int(nbrs.cell_list_capacity or 0))
+
+    def grown(self, *overflowed: PairList) -> Capacity:
+        """Buffer sizes that answer the overflow the lists (members or stacked batches)
+        reported: the pair slots sized from the pairs found within reach, jax-md's buffers
+        doubled where they overflowed."""
+        room = Capacity()
+        for pairs in overflowed:
+            have = self.capacity(pairs)
+            flags = np.asarray(pairs.overflow).ravel()
+            needed = int(np.max(np.asarray(pairs.needed)))
+            slots = have.pairs
+            if needed > have.pairs:
+                slots = max(int(np.ceil(needed * self.pair_headroom)), have.pairs + 1)
+            candidates, cells = have.candidates, have.cells
+            if pairs.neighbors is not None:
+                codes = np.asarray(pairs.neighbors.error.code).ravel()
+                hit = flags & (codes != 0)
+                if np.any(hit & ((codes & partition.PEC.NEIGHBOR_LIST_OVERFLOW) != 0)):
+                    candidates *= 2
+                if np.any(hit & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
+                    cells *= 2
+            room = room.union(Capacity(slots, candidates, cells))
+        return room
 
     def grow(self, position, overflowed: PairList, *, previous: PairList) -> PairList:
-        """Reallocate after an overflow: double whichever buffer overflowed.
+        """Reallocate after an overflow (see :meth:`grown`).
 
         Args:
           position: (N, 2) positions the work restarts from.
-          overflowed: the list that reported the overflow (its error says which buffer).
+          overflowed: the list that reported the overflow.
           previous: the list at ``position``, whose history is carried over by pair key.
         """
-        nbrs = overflowed.neighbors
-        if nbrs is None:
+        if overflowed.neighbors is None:
             raise RuntimeError("the all-pairs list cannot overflow")
-        code = int(nbrs.error.code)
-        capacity, cell_capacity = self.capacities(overflowed)
-        if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
-            capacity = 2 * capacity
-        if code & partition.PEC.CELL_LIST_OVERFLOW:
-            cell_capacity = 2 * cell_capacity
-        return self.allocate(position, previous=previous, min_capacity=capacity,
-                             min_cell_capacity=cell_capacity,
+        return self.allocate(position, previous=previous, room=self.grown(overflowed),
                              history_dtype=previous.history.dtype)
+
+    def _within_reach(self, candidates, position, radius):
+        """Mask of the candidate slots whose centres lie within ``R_i + R_j + skin``."""
+        n = position.shape[0]
+        valid = candidates[0] < n
+        i = jnp.where(valid, candidates[0], 0)
+        j = jnp.where(valid, candidates[1], 0)
+        r = position[i] - position[j]
+        reach = radius[i] + radius[j] + self.skin
+        return valid & (jnp.sum(r * r, axis=-1) < reach * reach)
+
+    def _compact(self, candidates, position, radius, slots: int):
+        """The candidates within reach, in key order, in ``slots`` slots (empties hold N),
+        and whether they did not fit."""
+        n = position.shape[0]
+        keep = self._within_reach(candidates, position, radius)
+        order = jnp.argsort(~keep, stable=True)  # kept slots first, each group in key order
+        idx = jnp.where(keep[None, :], candidates, n)[:, order]
+        if idx.shape[1] < slots:
+            idx = jnp.concatenate([idx, jnp.full((2, slots - idx.shape[1]), n, idx.dtype)],
+                                  axis=1)
+        count = jnp.sum(keep).astype(jnp.int32)
+        return idx[:, :slots], count
 
     def _shift(self, position):
         return position + jnp.asarray(self.offset, position.dtype)
@@ -222,12 +309,14 @@ class PairListFns:
             return pairs
         n = position.shape[0]
         nbrs = pairs.neighbors.update(self._shift(position))
-        idx = _canonical(nbrs.idx, n)
+        idx, count = self._compact(_canonical(nbrs.idx, n), position, pairs.radius,
+                                   pairs.capacity)
         history = (remap_history(pairs.idx, pairs.history, idx, n) if friction
                    else pairs.history)
+        overflow = pairs.overflow | (nbrs.did_buffer_overflow != 0) | (count > pairs.capacity)
         return PairList(idx=idx, history=history, reference_position=position,
-                        overflow=pairs.overflow | (nbrs.did_buffer_overflow != 0),
-                        rebuilds=pairs.rebuilds + 1, neighbors=nbrs)
+                        overflow=overflow, rebuilds=pairs.rebuilds + 1, radius=pairs.radius,
+                        needed=jnp.maximum(pairs.needed, count), neighbors=nbrs)
 
     def update_batch(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
         """:meth:`update` for a stacked batch, with one rebuild decision for all members.

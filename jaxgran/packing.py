@@ -137,7 +137,7 @@ def _remove_overlaps(position, radius, lengths, max_steps):
     pair_fns = pair_list_fns(lengths, radius)
     system = System(params, particles, walls)
     pos = jnp.asarray(position, dtype)
-    state = initial_state(model, system, pos, pair_fns.allocate(pos))
+    state = initial_state(model, system, pos, pair_fns.allocate(pos, radius=radius))
     bound = critical_time_step(model, params, particles, 1.0)
     config = FireConfig(dt_start=0.1 * bound, dt_max=0.5 * bound,
                         tolerance=Tolerance(force_tolerance=1e-3, absolute_force=1e-4,
@@ -147,11 +147,12 @@ def _remove_overlaps(position, radius, lengths, max_steps):
 
 
 def pair_list_fns(lengths, radius, *, skin: float = 0.3, mode: str = "skin",
-                  capacity_multiplier: float = 1.5) -> PairListFns:
+                  capacity_multiplier: float = 1.5, pair_headroom: float = 1.2) -> PairListFns:
     """A pair-list factory whose cell-list box covers the walls' initial extent
     ``[0, L]`` with a margin of one large diameter on every side."""
     radius = np.asarray(radius, float)
     margin = 2.0 * radius.max()
     box = tuple(float(x) + 2.0 * margin for x in np.asarray(lengths, float))
     return PairListFns(box=box, max_diameter=2.0 * float(radius.max()), offset=(margin, margin),
-                       skin=skin, mode=mode, capacity_multiplier=capacity_multiplier)
+                       skin=skin, mode=mode, capacity_multiplier=capacity_multiplier,
+                       pair_headroom=pair_headroom)

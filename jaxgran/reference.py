@@ -21,7 +21,7 @@ from jaxgran.particles import make_particles
 from jaxgran.state import System
 from jaxgran.walls import make_walls
 
-LAMMPS_PARAMS = dict(k_n=1e5, k_t=8e4, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
+LAMMPS_PARAMS = dict(k_n=1e5, k_t=8e4, gamma_n=50.0, gamma_t=25.0, mu=0.3)
 LAMMPS_DT = 1e-4
 
 
@@ -50,7 +50,8 @@ def run_like_lammps(case: dict, n_steps: int, *, params: dict = LAMMPS_PARAMS,
       the setup evaluation (no history update, like LAMMPS ``run 0``).
     """
     model = ContactModel(contact_point="lammps", history_update="endpoint")
-    p = contact_params(**params, reset_ratio=1.0)
+    # the harness's fix wall/gran uses the pair's mu
+    p = contact_params(**params, mu_wall=params["mu"], reset_ratio=1.0)
     particles = make_particles(case["radius"])
     walls = make_walls(case["lo"], case["hi"])
     radius = np.asarray(case["radius"])
@@ -61,7 +62,7 @@ def run_like_lammps(case: dict, n_steps: int, *, params: dict = LAMMPS_PARAMS,
                            offset=tuple(margin - np.asarray(case["lo"], float)), skin=skin)
     system = System(p, particles, walls)
     x = jnp.asarray(case["position"])
-    state = initial_state(model, system, x, pair_fns.allocate(x), velocity=case["velocity"],
+    state = initial_state(model, system, x, pair_fns.allocate(x, radius=radius), velocity=case["velocity"],
                           angular_velocity=case["omega"])
     setup = compute_forces(model, p, particles, walls, state.position, state.velocity,
                            state.angular_velocity, state.pairs.idx, state.pairs.history,

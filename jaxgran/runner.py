@@ -10,6 +10,7 @@ configuration and output folder, and continues bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import os
 import pathlib
@@ -29,7 +30,7 @@ from jaxgran.checks import watch_overlaps
 from jaxgran.config import Config
 from jaxgran.errors import ConfigError, InputError
 from jaxgran.engine import check_relax_config, stack_pair_lists
-from jaxgran.neighbors import PairListFns
+from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.progress import Progress
 from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, progress_info, warn_flags
@@ -207,8 +208,12 @@ def restore_members(r, saved: dict, header: dict):
     if len(leaves) != len(names):
         raise ConfigError(f"the checkpoint holds {len(names)} arrays, this configuration "
                           f"needs {len(leaves)}: it was written by another jaxgran version")
-    capacity = saved[names[_pair_leaf(template)]].shape[-1]
-    template = _with_capacity(r, template, capacity)
+    pairs = template.loop.state.pairs
+    room = dataclasses.replace(
+        PairListFns.capacity(pairs),
+        pairs=saved[names[_leaf_of(template, pairs.idx)]].shape[-1],
+        candidates=saved[names[_leaf_of(template, pairs.neighbors.idx)]].shape[-1])
+    template = _with_capacity(r, template, room)
     leaves, treedef = jax.tree_util.tree_flatten(template)
     restored = []
     for name, leaf in zip(names, leaves):
@@ -220,32 +225,31 @@ def restore_members(r, saved: dict, header: dict):
     return jax.tree_util.tree_unflatten(treedef, restored)
 
 
-def _pair_leaf(members) -> int:
-    """Index of the leaf holding the loop state's pair indices (its capacity)."""
-    target = members.loop.state.pairs.idx
+def _leaf_of(members, target) -> int:
+    """Index of the leaf ``target`` among the members' leaves (a buffer whose size the
+    checkpoint fixes)."""
     for i, leaf in enumerate(jax.tree_util.tree_leaves(members)):
         if leaf is target:
             return i
-    raise RuntimeError("pair indices not found among the members' leaves")
+    raise RuntimeError("pair-list buffer not found among the members' leaves")
 
 
-def _with_capacity(r, members, capacity: int):
-    """``members`` whose pair lists (both of them) have exactly ``capacity`` slots."""
+def _with_capacity(r, members, room: Capacity):
+    """``members`` whose pair lists (both of them) have exactly the buffers ``room``."""
     size = members.phase.shape[0]
-    _, cells = PairListFns.capacities(members.loop.state.pairs)
     lists = []
     positions = []
     for s in (members.loop.state, members.base_state):
         for k in range(size):
             x = s.position[k]
             positions.append(x)
-            lists.append(r.pair_fns.allocate(x, min_capacity=capacity,
-                                             min_cell_capacity=cells,
+            lists.append(r.pair_fns.allocate(x, radius=s.pairs.radius[k], room=room,
                                              history_dtype=s.pairs.history.dtype))
     stacked = stack_pair_lists(r.pair_fns, positions, lists)
-    if stacked.idx.shape[-1] != capacity:
-        raise ConfigError(f"cannot rebuild pair lists of capacity {capacity} for the "
-                          f"checkpoint (got {stacked.idx.shape[-1]})")
+    if PairListFns.capacity(stacked) != room:
+        raise ConfigError(f"cannot rebuild pair lists with the checkpoint's buffers {room} "
+                          f"(got {PairListFns.capacity(stacked)})")
+    capacity = room.pairs
     n = members.loop.state.position.shape[1]
     turns = members.turns
     return replace(

@@ -32,7 +32,10 @@ def dtype(request):
 
 def make_scene(n=60, *, phi=0.86, seed=0, dtype=jnp.float64, model=None, params=None,
                skin=0.3, mode="skin", packing=None, capacity_multiplier=1.5):
-    """A random bidisperse configuration squeezed to ``phi`` between walls."""
+    """A random bidisperse configuration squeezed to ``phi`` between walls.
+
+    ``capacity_multiplier`` is the head-room of both pair-list buffers (jax-md's and the
+    pair slots): 1.0 gives a list that overflows at the first new pair."""
     model = model or jg.ContactModel()
     params = params or jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0,
                                          gamma_t=10.0, mu=0.3, mu_wall=0.3, dtype=dtype)
@@ -47,8 +50,9 @@ def make_scene(n=60, *, phi=0.86, seed=0, dtype=jnp.float64, model=None, params=
     particles = jg.make_particles(radius, dtype=dtype)
     walls = jg.make_walls(np.zeros(2), lengths, dtype)
     pair_fns = jg.pair_list_fns(lengths, radius, skin=skin, mode=mode,
-                                capacity_multiplier=capacity_multiplier)
+                                capacity_multiplier=capacity_multiplier,
+                                pair_headroom=capacity_multiplier)
     system = jg.System(params, particles, walls)
     pos = jnp.asarray(position, dtype)
-    state = jg.initial_state(model, system, pos, pair_fns.allocate(pos))
+    state = jg.initial_state(model, system, pos, pair_fns.allocate(pos, radius=radius))
     return model, pair_fns, system, state

@@ -118,8 +118,10 @@ def _setup(seeds, n=40, phi=0.76, capacity_multiplier=1.5, method="fire"):
         import dataclasses
 
         from jaxgran.engine import stack_pair_lists
-        pair_fns = dataclasses.replace(pair_fns, capacity_multiplier=capacity_multiplier)
-        lists = [pair_fns.allocate(jnp.asarray(p.position)) for p in packings]
+        pair_fns = dataclasses.replace(pair_fns, capacity_multiplier=capacity_multiplier,
+                                       pair_headroom=capacity_multiplier)
+        lists = [pair_fns.allocate(jnp.asarray(p.position), radius=p.radius)
+                 for p in packings]
         pairs = stack_pair_lists(pair_fns, [jnp.asarray(p.position) for p in packings], lists)
         state = dataclasses.replace(state, pairs=pairs)
     bound = jg.critical_time_step(model, params, packings[0].particles(), 0.01)

@@ -219,17 +219,16 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
 def doubled_room(pair_fns, state):
     """``state`` with twice the pair capacity (a replay's capacity is static in its scan,
     so an overflow anywhere on the path is met by starting it with more room)."""
-    capacity, cells = PairListFns.capacities(state.pairs)
+    have = PairListFns.capacity(state.pairs)
+    room = dataclasses.replace(have, pairs=2 * have.pairs)
     if state.position.ndim == 2:
-        pairs = pair_fns.allocate(state.position, previous=state.pairs,
-                                  min_capacity=2 * capacity, min_cell_capacity=cells)
+        pairs = pair_fns.allocate(state.position, previous=state.pairs, room=room)
     else:
         from jaxgran.engine import stack_pair_lists
 
         members = [member(state.pairs, k) for k in range(state.position.shape[0])]
-        pairs = stack_pair_lists(pair_fns, list(state.position), [pair_fns.allocate(
-            x, previous=p, min_capacity=2 * capacity, min_cell_capacity=cells)
-            for x, p in zip(state.position, members)])
+        pairs = stack_pair_lists(pair_fns, list(state.position), [
+            pair_fns.allocate(x, previous=p, room=room) for x, p in zip(state.position, members)])
     return replace(state, pairs=pairs)
 
 

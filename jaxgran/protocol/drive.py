@@ -107,16 +107,7 @@ def _overflowed(chunk) -> bool:
 def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -> Member:
     """``members`` with lists doubled in whichever buffer overflowed in ``overflowed``
     (histories carried over by pair key); both of a member's lists share one capacity."""
-    lists = [overflowed.loop.state.pairs, overflowed.base_state.pairs]
-    capacity, cells = PairListFns.capacities(members.loop.state.pairs)
-    codes = np.concatenate([np.asarray(p.neighbors.error.code).ravel() for p in lists])
-    flags = np.concatenate([np.asarray(p.overflow).ravel() for p in lists])
-    from jax_md import partition
-
-    if np.any(flags & ((codes & partition.PEC.NEIGHBOR_LIST_OVERFLOW) != 0)):
-        capacity *= 2
-    if np.any(flags & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
-        cells *= 2
+    room = pair_fns.grown(overflowed.loop.state.pairs, overflowed.base_state.pairs)
     size = members.phase.shape[0]
     states = [members.loop.state, members.base_state]
     positions, grown = [], []
@@ -125,8 +116,7 @@ def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -
             x = s.position[k]
             previous = jax.tree_util.tree_map(lambda a, k=k: a[k], s.pairs)
             positions.append(x)
-            grown.append(pair_fns.allocate(x, previous=previous, min_capacity=capacity,
-                                           min_cell_capacity=cells,
+            grown.append(pair_fns.allocate(x, previous=previous, room=room,
                                            history_dtype=previous.history.dtype))
     stacked = stack_pair_lists(pair_fns, positions, grown)
     loop_pairs = jax.tree_util.tree_map(lambda a: a[:size], stacked)

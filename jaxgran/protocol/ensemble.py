@@ -45,7 +45,7 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
         systems.append(System(params, p.particles(dtype), p.walls(dtype)))
         x = jnp.asarray(p.position, dtype)
         positions.append(x)
-        lists.append(pair_fns.allocate(x))
+        lists.append(pair_fns.allocate(x, radius=p.radius))
     lists = stack_pair_lists(pair_fns, positions, lists)
     states = [initial_state(model, s, x, jax.tree_util.tree_map(lambda a, k=k: a[k], lists))
               for k, (s, x) in enumerate(zip(systems, positions))]
@@ -85,10 +85,12 @@ def restore_state(model, pair_fns, system, state, saved: dict):
     lists = []
     for k in range(size):
         x = jnp.asarray(saved["position"][k], dtype)
+        radius = system.particles.radius[k]
         old = PairList(idx=jnp.asarray(saved["pair_idx"][k]),
                        history=jnp.asarray(saved["pair_history"][k], dtype),
                        reference_position=x, overflow=jnp.zeros((), bool),
-                       rebuilds=jnp.zeros((), jnp.int32))
+                       rebuilds=jnp.zeros((), jnp.int32), radius=radius,
+                       needed=jnp.zeros((), jnp.int32))
         lists.append(pair_fns.allocate(x, previous=old))
     lists = stack_pair_lists(pair_fns, [jnp.asarray(x, dtype) for x in saved["position"]],
                              lists)
