@@ -95,7 +95,8 @@ def check_strain_step(config, lengths) -> str | None:
 def loading_overlap(config, radius) -> float:
     """The overlap of a contact between two small disks carrying ``p_max`` times a small
     diameter (a typical contact at P_max; the largest are a few times larger)."""
-    c, force = config.contact, config.protocol.p_max * 1.0
+    c = config.contact
+    force = config.protocol.p_max * 1.0  # P_max times a small diameter (the unit length)
     r_eff = 0.5 * float(np.min(radius))  # two small disks: the smallest R_eff
     if c.normal == "hooke":
         return force / c.k_n

@@ -1,5 +1,9 @@
 """The results file of a training run: one self-describing ``results.npz`` per run.
 
+Every array, with its shape, dtype, units and codes, is described for other tools in
+``docs/results_format.md``. :meth:`Results.load` refuses a foreign, truncated or newer
+file with an :class:`~jaxgran.errors.InputError` naming it.
+
 Format: a numpy ``.npz`` archive (no dependency beyond numpy; h5py would add one for no
 gain at these sizes) holding
 
