@@ -36,10 +36,11 @@ class RunSection:
       precision: ``"float64"`` (default) or ``"float32"``.
       devices: devices to spread the members over (``jax.sharding``): 1 (default) keeps
         them on one device, 0 uses as many of ``jax.devices()`` as divide ``members``.
-      skin: neighbour-list skin in small diameters: pairs of centres closer than one
-        large diameter plus ``skin`` are listed, and the list is rebuilt before any disk
-        has moved ``skin / 2``. It changes the cost, not the physics (no contact is ever
-        missed); see ``docs/accuracy.md``.
+      skin: neighbour-list skin in small diameters: pairs whose centres are closer than
+        R_i + R_j + ``skin`` are listed, and the list is rebuilt before any disk has moved
+        ``skin / 2``. It changes the cost, not the physics (no contact is ever missed); see
+        ``docs/accuracy.md`` and ``docs/performance.md`` (0.1: 14 % fewer pair slots than
+        0.3 for a rebuild every ~700 FIRE iterations in quasi-static training).
     """
 
     name: str = "jaxgran"
@@ -47,7 +48,7 @@ class RunSection:
     seed: int = 0
     precision: str = "float64"
     devices: int = 1
-    skin: float = 0.3
+    skin: float = 0.1
 
     def validate(self):
         check(isinstance(self.name, str), "[run].name", self.name, "must be a string")

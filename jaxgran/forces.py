@@ -130,6 +130,14 @@ def _accumulate(n, seg_i, seg_j, pair_f, torque_i, torque_j):
     return zeros.at[seg_i].add(end_i).at[seg_j].add(end_j)[:n]
 
 
+def _ordered_sum(terms):
+    """Sum over the slot axis (0) in slot order, as a scatter into a single segment: a
+    vectorised reduction groups its terms by the list's capacity, so a member would round
+    differently in a batch (whose lists share the largest capacity) and alone. The wall
+    sums run over N x 4 terms, the same in any batch, and need no such care."""
+    return jax.ops.segment_sum(terms, jnp.zeros(terms.shape[0], jnp.int32), num_segments=1)[0]
+
+
 def _sum_walls(values):
     """Sum over the wall axis (1) of an (N, 4, ...) array, written out: XLA:CPU lowers a
     4-wide ``jnp.sum`` to a separate reduction kernel that costs more than the wall law."""
@@ -187,25 +195,25 @@ def compute_forces(
                                 num_segments=n + 1)[:n] + _sum_walls(wall_f)
     torque = jax.ops.segment_sum(jnp.concatenate([torque_i, torque_j]), segments,
                                  num_segments=n + 1)[:n] + wall_torque
-    # The pair sums (stress, energies, dissipation) in slot order, as one scatter into a
-    # single segment: a vectorised reduction groups its terms by the list's capacity, so
-    # a member would round differently in a batch (whose lists share the largest
-    # capacity) and alone. The wall sums run over N x 4 terms, the same in any batch.
+    # The pair sums (stress, energies, dissipation) in slot order. Each group is its own
+    # scatter, so that XLA drops the groups a caller does not use (an MD step needs only
+    # the dissipation; one scatter of every column cost a step 10 %).
     weighted = jnp.where(pg.touching[:, None], pair_f, 0.0)
-    columns = jnp.stack([pg.branch[:, 0] * weighted[:, 0], pg.branch[:, 0] * weighted[:, 1],
-                         pg.branch[:, 1] * weighted[:, 0], pg.branch[:, 1] * weighted[:, 1],
-                         pl.normal_force, pl.normal_energy, pl.tangential_energy,
-                         pl.slip_energy, pl.damping_power], axis=1)
-    sums = jax.ops.segment_sum(columns, jnp.zeros(columns.shape[0], jnp.int32),
-                               num_segments=1)[0]
-    pair_stress = sums[:4].reshape(2, 2) / walls.area
+    stress_terms = jnp.stack([pg.branch[:, 0] * weighted[:, 0],
+                              pg.branch[:, 0] * weighted[:, 1],
+                              pg.branch[:, 1] * weighted[:, 0],
+                              pg.branch[:, 1] * weighted[:, 1]], axis=1)
+    pair_stress = _ordered_sum(stress_terms).reshape(2, 2) / walls.area
+    pair_normal, pair_normal_energy, pair_tangential_energy, pair_slip, pair_damping = (
+        _ordered_sum(x) for x in (pl.normal_force, pl.normal_energy, pl.tangential_energy,
+                                  pl.slip_energy, pl.damping_power))
     stress = pair_stress + love_weber_stress(wg.branch, wall_f, wg.touching, walls.area)
     contact_point = position[:, None, :] - wg.branch
     boundary_stress = -love_weber_stress(contact_point, wall_f, wg.touching, walls.area)
     num_contacts = jnp.sum(pg.touching)
     num_wall = jnp.sum(wg.touching)
     total = num_contacts + num_wall
-    normal_sum = sums[4] + jnp.sum(wl.normal_force)
+    normal_sum = pair_normal + jnp.sum(wl.normal_force)
     max_overlap = jnp.maximum(
         jnp.max(jnp.where(pg.touching, pg.overlap, 0.0), initial=0.0),
         jnp.max(jnp.where(wg.touching, wg.overlap, 0.0), initial=0.0))
@@ -222,8 +230,8 @@ def compute_forces(
         num_sliding=jnp.sum(pl.sliding) + jnp.sum(wl.sliding),
         mean_contact_force=jnp.where(total > 0, normal_sum / jnp.maximum(total, 1), 0.0),
         max_overlap=max_overlap,
-        normal_energy=sums[5] + jnp.sum(wl.normal_energy),
-        tangential_energy=sums[6] + jnp.sum(wl.tangential_energy),
-        slip_energy=sums[7] + jnp.sum(wl.slip_energy),
-        damping_power=sums[8] + jnp.sum(wl.damping_power),
+        normal_energy=pair_normal_energy + jnp.sum(wl.normal_energy),
+        tangential_energy=pair_tangential_energy + jnp.sum(wl.tangential_energy),
+        slip_energy=pair_slip + jnp.sum(wl.slip_energy),
+        damping_power=pair_damping + jnp.sum(wl.damping_power),
     )

@@ -145,7 +145,7 @@ class PairListFns:
     box: tuple
     max_diameter: float
     offset: tuple = (0.0, 0.0)
-    skin: float = 0.3
+    skin: float = 0.1
     mode: ListMode = "skin"
     capacity_multiplier: float = 1.5
     pair_headroom: float = 1.2

@@ -146,7 +146,7 @@ def _remove_overlaps(position, radius, lengths, max_steps):
     return np.asarray(result.state.position, float)
 
 
-def pair_list_fns(lengths, radius, *, skin: float = 0.3, mode: str = "skin",
+def pair_list_fns(lengths, radius, *, skin: float = 0.1, mode: str = "skin",
                   capacity_multiplier: float = 1.5, pair_headroom: float = 1.2) -> PairListFns:
     """A pair-list factory whose cell-list box covers the walls' initial extent
     ``[0, L]`` with a margin of one large diameter on every side."""

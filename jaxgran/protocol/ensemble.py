@@ -19,7 +19,7 @@ def stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin: float = 0.3):
+def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin: float = 0.1):
     """Systems, states and one pair-list factory for a list of packings of one size.
 
     Args:
