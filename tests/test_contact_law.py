@@ -141,10 +141,49 @@ def test_reset_ratio_sets_history_consistently():
     spring = -float(params.k_t) * a * float(law.history[0])
     damping = -float(params.gamma_t) * 0.5 * a * 0.05
     assert spring + damping == pytest.approx(float(law.tangential_force[0]), rel=1e-12)
-    # the elastic energy removed is what the trial spring held minus what remains
+    # the slip work: the force falls from mu F_n to r mu F_n across the slip trial - history
     trial = 0.5 + 1e-3 * 0.05
-    expected = 0.5 * float(params.k_t) * a * (trial**2 - float(law.history[0]) ** 2)
-    assert float(law.slip_energy[0]) == pytest.approx(expected, rel=1e-12)
+    limit = 0.3 * float(law.normal_force[0])
+    slide = trial - float(law.history[0])
+    assert abs(-float(params.k_t) * a * trial + damping) - 0.8 * limit == pytest.approx(
+        float(params.k_t) * a * slide, rel=1e-12)
+    assert float(law.slip_energy[0]) == pytest.approx(0.9 * limit * slide, rel=1e-12)
+
+
+def _slip_split(mu, gamma_t, history, v_t, dt=1e-3):
+    """A slipping contact's (law, spring energy the reset removed, dashpot power)."""
+    params = jg.contact_params(k_n=1e4, k_t=5e3, gamma_n=10.0, gamma_t=gamma_t, mu=mu,
+                               mu_wall=mu, reset_ratio=0.8)
+    law = _single_contact(params, jg.ContactModel(), history, v_t, jnp.float64, dt=dt)
+    a = math.sqrt(0.01 * 0.25)
+    k_t = float(params.k_t) * a
+    trial = history + dt * v_t
+    removed = 0.5 * k_t * (trial**2 - float(law.history[0]) ** 2)
+    gamma = float(params.gamma_t) * 0.5 * a
+    # the normal dashpot does no work here (v_n = 0); the tangential one gamma v_t^2
+    return law, removed, gamma * v_t**2
+
+
+@pytest.mark.parametrize("mu, gamma_t, history, v_t", [
+    (0.3, 2000.0, 1e-4, 0.05),   # the dashpot alone exceeds mu F_n: the reset loads the spring
+    (0.0, 5.0, 2e-3, 0.05),      # mu = 0: no tangential force, no slip work
+    (0.3, 5.0, 0.5, 0.05),       # an ordinary slip
+], ids=["strong-dashpot", "mu0", "ordinary"])
+def test_slip_energy_is_non_negative_and_the_rest_is_booked_as_damping(mu, gamma_t, history,
+                                                                      v_t):
+    dt = 1e-3
+    law, removed, dashpot = _slip_split(mu, gamma_t, history, v_t, dt)
+    assert bool(law.sliding[0])
+    slip = float(law.slip_energy[0])
+    assert slip >= 0.0
+    if mu == 0:
+        assert slip == 0.0 and float(law.tangential_force[0]) == 0.0
+    if gamma_t > 100:
+        assert removed < 0  # what the former tally booked as the slip energy
+    # slip + damping is what the contact gave up: the spring energy the reset removed and
+    # the dashpot's own work
+    booked = slip + dt * float(law.damping_power[0])
+    assert booked == pytest.approx(removed + dt * dashpot, rel=1e-10, abs=1e-18)
 
 
 def test_normal_force_never_attractive():

@@ -92,6 +92,18 @@ def test_frictional_energy_conserved_with_rotation_error_dt_squared():
     _check_dt_squared(drifts)
 
 
+def _stored_energy(model, params, system, s):
+    """Kinetic plus elastic energy the state holds. The histories are read as they are: a
+    law evaluation with the state's velocities could apply a Coulomb reset first (a dashpot
+    alone above mu F_n), so evaluate without a cap and at rest (the elastic energies do not
+    depend on velocities)."""
+    held = jg.contact_params(k_n=params.k_n, k_t=params.k_t, mu=1e100, mu_wall=1e100)
+    res = jg.compute_forces(model, held, system.particles, system.walls, s.position,
+                            jnp.zeros_like(s.velocity), jnp.zeros_like(s.angular_velocity),
+                            s.pairs.idx, s.pairs.history, s.wall_history, 0.0)
+    return _total_energy(s, res, system.particles)
+
+
 def _balance(params, fraction, global_damping, steps):
     """(relative energy imbalance, dissipation) of a Hooke run with everything on."""
     model = jg.ContactModel(normal="hooke")
@@ -100,20 +112,13 @@ def _balance(params, fraction, global_damping, steps):
                                             packing=packing.position)
     rng = np.random.default_rng(5)
     state = jg.State(**{**state.__dict__, "velocity": jnp.asarray(rng.normal(size=(40, 2)))})
-
-    def energy(s):
-        res = jg.compute_forces(model, params, system.particles, system.walls, s.position,
-                                s.velocity, s.angular_velocity, s.pairs.idx, s.pairs.history,
-                                s.wall_history, 0.0)
-        return _total_energy(s, res, system.particles)
-
-    e0 = energy(state)
+    e0 = _stored_energy(model, params, system, state)
     dt = fraction * jg.critical_time_step(model, params, system.particles, 0.05)
     final, _ = jg.simulate(model, pair_fns, system, state, steps, dt=dt,
                            global_damping=global_damping)
     d = final.dissipation
     lost = float(d.slip + d.contact_damping + d.global_damping)
-    return (energy(final) + lost - e0) / e0, d, e0
+    return (_stored_energy(model, params, system, final) + lost - e0) / e0, d, e0
 
 
 def test_dashpot_and_global_damping_bookkeeping_closes_the_balance():
@@ -125,14 +130,30 @@ def test_dashpot_and_global_damping_bookkeeping_closes_the_balance():
     assert abs(imbalance) < 2e-3
 
 
-def test_slip_bookkeeping_converges_at_first_order():
-    # Coulomb slips with the seed's 0.8 reset are non-smooth: Verlet's work on the disks and
-    # the energy taken out of the springs differ by O(dt) per unit time, so the balance
-    # closes at first order in dt (docs/physics.md). It must halve when dt halves.
-    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=1.0, mu=0.2, mu_wall=0.2,
-                               reset_ratio=0.8)
+# (mu, gamma_t', reset ratio, bound on the imbalance at the finer dt): the seed's and
+# LAMMPS's slip rules; mu = 0, where the tangential force vanishes (every evaluation of a
+# moving contact caps it, so the O(dt) error is larger; the former tally gave a slip energy
+# of -0.25 e0 here); a dashpot strong enough that a reset puts energy into the spring (the
+# former tally summed to -12 e0). Measured imbalances: 3.7e-3, 3.5e-3, 2.1e-2, 3.0e-2.
+SLIP_CASES = {"r0.8": (0.2, 1.0, 0.8, 1e-2), "r1": (0.2, 1.0, 1.0, 1e-2),
+              "mu0": (0.0, 1.0, 0.8, 4e-2), "strong-dashpot": (0.2, 100.0, 0.8, 5e-2)}
+
+
+@pytest.mark.parametrize("case", list(SLIP_CASES))
+def test_slip_bookkeeping_converges_at_first_order(case):
+    # Coulomb slips are non-smooth: Verlet's work on the disks and the energy taken out of
+    # the springs differ by O(dt) per unit time, so the balance closes at first order in dt
+    # (docs/physics.md). It must halve when dt halves. The slip energy is never negative
+    # and is exactly zero at mu = 0.
+    mu, gamma_t, ratio, bound = SLIP_CASES[case]
+    params = jg.contact_params(k_n=1e3, k_t=4e2, gamma_n=2.0, gamma_t=gamma_t, mu=mu,
+                               mu_wall=mu, reset_ratio=ratio)
     coarse, d, e0 = _balance(params, 0.01, 0.5, 4000)
-    fine, _, _ = _balance(params, 0.005, 0.5, 8000)
-    assert float(d.slip) > 0.1 * e0
-    assert abs(fine) < 1e-2
+    fine, d_fine, _ = _balance(params, 0.005, 0.5, 8000)
+    if mu == 0:
+        assert float(d.slip) == float(d_fine.slip) == 0.0
+        assert float(d.contact_damping) > 0.1 * e0
+    else:
+        assert float(d.slip) > 0.1 * e0 and float(d_fine.slip) > 0.1 * e0
+    assert abs(fine) < bound
     assert 1.6 < coarse / fine < 2.6

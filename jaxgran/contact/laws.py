@@ -16,6 +16,15 @@ On a slip the history is reset so that the total tangential force becomes
 ``reset_ratio * mu * F_n`` along the trial direction:
 ``t = -(F_t + gamma_t' m_eff a v_t) / (k_t' a)``. The seed resets to 0.8 mu F_n (a choice the
 authors base on laboratory slip measurements); ``reset_ratio = 1`` is LAMMPS's.
+
+What a slip dissipates
+----------------------
+The slip energy is the work of the tangential force across the slip (:func:`slip_work`),
+non-negative by construction and zero at mu = 0. It is not the spring energy the reset
+removes: the reset sets the spring to ``r mu F_n`` *minus* the dashpot force, so with a
+strong dashpot the spring can gain energy at a reset, and that tally went negative. The
+difference (the dashpot's share) is booked with the dashpots, so slip plus damping, and the
+energy balance, are what they were; forces and histories are LAMMPS's, untouched.
 """
 
 from __future__ import annotations
@@ -38,11 +47,12 @@ class ContactForce:
       sliding: True where the Coulomb cap was active this evaluation.
       normal_energy: elastic normal energy stored in the contact.
       tangential_energy: elastic tangential energy 0.5 k_t' a t^2 after the update.
-      slip_energy: tangential elastic energy removed by the slip reset this evaluation,
-        plus, for the linear law, the energy a loaded contact releases when it opens (the
-        Coulomb slip that unloading to F_n = 0 forces; under Hertz–Mindlin the tangential
-        stiffness k_t' a vanishes at opening, so nothing is left to release).
-      damping_power: power dissipated by the contact dashpots (>= 0 up to the clamp).
+      slip_energy: work of the tangential force across this evaluation's Coulomb slip (>= 0,
+        zero at mu = 0; see :func:`slip_work`).
+      damping_power: power dissipated by the contact dashpots, plus (over dt) the spring
+        energy given up that is not slip work: the dashpot's share of a slip, and for the
+        linear law what an opening contact's spring still holds. Can be negative at a slip;
+        ``slip_energy + dt * damping_power`` is what the contact took out.
     """
 
     normal_force: jnp.ndarray
@@ -100,7 +110,13 @@ def mindlin_tangential_force(params, geometry, a, history, dt):
 
 
 def coulomb_cap(normal_force, trial, force_trial, damping, k_t, mu, reset_ratio, touching):
-    """Cap ``|F_t| <= mu F_n``; on a slip reset the history to ``reset_ratio mu F_n``."""
+    """Cap ``|F_t| <= mu F_n``; on a slip reset the history to ``reset_ratio mu F_n``.
+
+    Returns:
+      ``(force, history, sliding, slip_energy, reset_energy)``: ``slip_energy`` is the work
+      of the tangential force across the slip (see :func:`slip_work`), ``reset_energy`` the
+      tangential spring energy the reset removed, ``0.5 k_t (trial^2 - history^2)``.
+    """
     limit = mu * normal_force
     magnitude = jnp.abs(force_trial)
     sliding = touching & (magnitude > limit)
@@ -113,8 +129,28 @@ def coulomb_cap(normal_force, trial, force_trial, damping, k_t, mu, reset_ratio,
     history = jnp.where(sliding, reset, trial)
     history = jnp.where(touching, history, 0.0)
     force = jnp.where(touching, force, 0.0)
-    slip_energy = jnp.where(sliding, 0.5 * k_t * (trial**2 - history**2), 0.0)
-    return force, history, sliding, slip_energy
+    slipped = sliding & stiff
+    reset_energy = jnp.where(slipped, 0.5 * k_t * (trial**2 - history**2), 0.0)
+    slip_energy = jnp.where(slipped, slip_work(limit, magnitude, reset_ratio, safe_k), 0.0)
+    return force, history, sliding, slip_energy, reset_energy
+
+
+def slip_work(limit, magnitude, reset_ratio, k_t):
+    """Work of the tangential force across a slip, ``(1 + r)/2 mu F_n |s|`` (>= 0).
+
+    The slip ``|s| = (|F_trial| - r mu F_n) / k_t'a`` is the part of the step's tangential
+    displacement that the spring does not keep (``trial - history``; it does not depend on
+    the dashpot). Across it the force falls from the Coulomb limit ``mu F_n``, where sliding
+    begins, to the reset force ``r mu F_n``. Non-negative by construction, zero at mu = 0,
+    Coulomb's ``mu F_n |s|`` for r = 1. Without a tangential dashpot it is the spring energy
+    the reset removes, less the trial force's overshoot past ``mu F_n`` within one step
+    (O(dt)); the rest of that spring energy, and with a dashpot the dashpot force's work
+    across the slip, is booked with the dashpots (``damping_power``), so the total
+    dissipation is unchanged. Why: the reset sets the spring to ``r mu F_n`` *minus* the
+    dashpot force, so with a large dashpot the spring gains energy at a reset, and the
+    spring's energy change alone (the former tally) went negative.
+    """
+    return 0.5 * (1.0 + reset_ratio) * limit * (magnitude - reset_ratio * limit) / k_t
 
 
 def contact_law(
@@ -161,13 +197,23 @@ def contact_law(
         )
     trial, force_trial, damping_t, k_t = mindlin_tangential_force(
         params, geometry, a, history, dt)
-    tangential, new_history, sliding, slip_energy = coulomb_cap(
+    tangential, new_history, sliding, slip_energy, reset_energy = coulomb_cap(
         normal_total, trial, force_trial, damping_t, k_t, mu, params.reset_ratio, touching)
-    if model.normal == "hooke":
-        slip_energy = slip_energy + jnp.where(touching, 0.0, 0.5 * params.k_t * history**2)
     # After the cap the spring carries F_t minus the dashpot force, so the dashpot's power
     # is the same with and without a slip.
-    damping_power = damping_power - damping_t * geometry.tangential_velocity
+    damping_power = jnp.where(touching, damping_power - damping_t * geometry.tangential_velocity,
+                              0.0)
+    # The spring energy the contact gives up that is not slip work is booked with the
+    # dashpots, as a power over this evaluation's dt (none at dt = 0), so slip + damping is
+    # what the contact took out: at a reset, the dashpot's share of the slip; for the linear
+    # law, the spring energy an opening contact still holds (its force is at most mu F_n,
+    # which vanishes at opening, so this is the dashpot's compensation and O(dt)).
+    released = reset_energy - slip_energy
+    if model.normal == "hooke":
+        released = released + jnp.where(touching, 0.0, 0.5 * params.k_t * history**2)
+    moving = dt > 0
+    damping_power = damping_power + jnp.where(moving, released / jnp.where(moving, dt, 1.0),
+                                              0.0)
     return ContactForce(
         normal_force=normal_total,
         tangential_force=tangential,
@@ -176,5 +222,5 @@ def contact_law(
         normal_energy=jnp.where(touching, normal_energy, 0.0),
         tangential_energy=0.5 * k_t * new_history**2,
         slip_energy=slip_energy,
-        damping_power=jnp.where(touching, damping_power, 0.0),
+        damping_power=damping_power,
     )
