@@ -13,6 +13,11 @@ energies, stress, dissipation) with respect to the contact parameters, the walls
 step and the initial positions and velocities. A contact that closes or opens inside the
 window is a smooth event for Hertz (the force grows as delta^1.5); a slip starting is a
 kink, where the derivative is the one-sided one (see ``docs/gradients.md``).
+
+Pair-list capacity: the list's buffers are static inside the differentiated program, so
+they cannot be regrown there. Size them first on the host with :func:`with_room` (it runs
+the rollout forward, regrows the list wherever it overflowed and runs it again, until the
+whole rollout fits). A rollout that still overflows raises instead of dropping contacts.
 """
 
 from __future__ import annotations
@@ -20,9 +25,16 @@ from __future__ import annotations
 import math
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 
+from jaxgran import engine
+from jaxgran._dataclass import replace
 from jaxgran.integrate import verlet_step
+from jaxgran.neighbors import Capacity, PairListFns
+
+OVERFLOW_MESSAGE = ("rollout: the pair list overflowed during the rollout, so contacts were "
+                    "lost; size it first with jaxgran.gradients.dynamics.with_room(model, "
+                    "pair_fns, system, state, dt, steps) and pass the state it returns")
 
 
 def segment_length(steps: int) -> int:
@@ -34,7 +46,8 @@ def segment_length(steps: int) -> int:
 
 
 def rollout(model, pair_fns, system, state, dt, steps: int, *, global_damping=0.0,
-            checkpoint: bool = True, segment: int | None = None, observe=None):
+            checkpoint: bool = True, segment: int | None = None, observe=None,
+            check: bool = True):
     """``steps`` Verlet steps as nested, checkpointed scans (differentiable both ways).
 
     Args:
@@ -46,10 +59,16 @@ def rollout(model, pair_fns, system, state, dt, steps: int, *, global_damping=0.
       checkpoint: ``jax.checkpoint`` the segments (False: plain scan, memory ~ steps).
       segment: inner segment length (default :func:`segment_length`; must divide steps).
       observe: optional ``callable(state, forces) -> pytree`` recorded after every step.
+      check: raise when the pair list overflowed (a host callback, also under ``jit``
+        and ``grad``, where it surfaces as a runtime error carrying the message). Start
+        from a state sized by :func:`with_room`.
 
     Returns:
       ``(state, observed)`` with ``observed`` stacked over steps (None without
       ``observe``).
+
+    Raises:
+      RuntimeError: the pair list overflowed (``check``).
     """
     k = segment or segment_length(steps)
     if steps % k:
@@ -65,7 +84,52 @@ def rollout(model, pair_fns, system, state, dt, steps: int, *, global_damping=0.
     if checkpoint:
         inner = jax.checkpoint(inner, prevent_cse=False)
     state, observed = jax.lax.scan(inner, state, None, length=steps // k)
+    if check:
+        jax.debug.callback(_refuse_overflow, state.pairs.overflow)
     if observed is not None:
         observed = jax.tree_util.tree_map(
             lambda a: a.reshape((steps,) + a.shape[2:]), observed)
     return state, observed
+
+
+def _refuse_overflow(overflow):
+    if np.any(np.asarray(overflow)):
+        raise RuntimeError(OVERFLOW_MESSAGE)
+
+
+def with_room(model, pair_fns, system, state, dt, steps: int, *, global_damping=0.0,
+              reallocations: int = engine.MAX_REALLOCATIONS):
+    """``state`` with a pair list that lasts the whole rollout (host side, not traced).
+
+    Runs the rollout forward; where the list overflowed, regrows it from the start
+    (histories carried over by pair key) and runs it again (``engine.with_room``). Call it
+    before the differentiated function, with the same arguments as :func:`rollout`; the
+    rollout from the returned state is that of an ample list.
+
+    Raises:
+      RelaxationError: still overflowing after ``reallocations`` regrowths.
+    """
+    if state.position.ndim != 2:
+        raise ValueError("with_room takes one configuration (rollout is vmapped outside)")
+    fn = jax.jit(lambda s: rollout(model, pair_fns, system, s, dt, steps,
+                                   global_damping=global_damping, checkpoint=False,
+                                   check=False)[0].pairs)
+    ran = engine.with_room(
+        lambda s: (s, fn(s)), state,
+        overflowed=lambda out: bool(np.any(np.asarray(out[1].overflow))),
+        regrow=lambda s, out: replace(s, pairs=_regrown(pair_fns, s.position, s.pairs, out[1])),
+        what="rollout", reallocations=reallocations)
+    return ran[0]
+
+
+def _regrown(pair_fns, position, pairs, overflowed):
+    """``pair_fns.grow``, except that a buffer allocated empty (no pair within reach at the
+    start, so jax-md's candidate buffer holds 0) is given room: doubling 0 is 0, and the
+    collision that fills it would overflow at every try."""
+    have = PairListFns.capacity(pairs)
+    room = pair_fns.grown(overflowed)
+    if room == have:
+        room = Capacity(pairs=have.pairs, candidates=max(2 * have.candidates, 2),
+                        cells=max(2 * have.cells, 2))
+    return pair_fns.allocate(position, previous=pairs, room=room,
+                             history_dtype=pairs.history.dtype)
