@@ -173,3 +173,69 @@ def test_loop_tangents_of_a_run_are_the_tangent_of_its_loop(sliding_path):
     assert result["replay_error"][0] < 1e-12
     assert result["sliding"][0, 0] > 0 and result["solve_residual"][0] < 1e-8
     assert np.isfinite(result["largest_du"][0, 0]) and result["largest_du"][0, 0] > 0
+
+
+def _first_relaxed(system, start, anchors):
+    """The first step's relaxed state and system, as a State for the implicit path."""
+    first = jax.tree_util.tree_map(lambda a: a[0], anchors)
+    state = dataclasses.replace(start, position=first.position, wall_history=first.wall_history,
+                                pairs=dataclasses.replace(start.pairs, idx=first.idx,
+                                                          history=first.pair_history))
+    return dataclasses.replace(system, walls=first.walls), state
+
+
+def test_implicit_and_tangent_hold_the_same_contacts_sliding(sliding_path):
+    """Issue 15, defect 8: the implicit adjoint classed contacts at their Coulomb limit as
+    sticking (strict >), the tangent as sliding, so with reset ratio 1 the implicit dP/dmu
+    was 0 and dP/dk_t' 8 % off. Both now take the sets from held.sliding_sets: at the
+    first relaxed state of the path (no history carried in, no shift) the implicit
+    gradient is the tangent's first step, and each backward pass reports the contacts at
+    their limit."""
+    from jaxgran.gradients import equilibrium, edge_contacts
+
+    model, _, _, system, _, _, _, anchors, start = sliding_path
+    step_system, relaxed = _first_relaxed(system, start, anchors)
+    edges = edge_contacts(model, step_system, relaxed)
+    assert int(edges.near_limit) > 0  # contacts at their limit: the case at issue
+
+    def p_of(params):
+        _, forces = equilibrium(model, dataclasses.replace(step_system, params=params),
+                                relaxed, polish=2)
+        return jg.pressure(forces.stress)
+
+    with pytest.warns(RuntimeWarning, match=rf"{int(edges.near_limit)} contact\(s\) within "
+                                            r"0.001 of their Coulomb limit"):
+        grad = jax.jit(jax.grad(p_of))(system.params)
+    for name in ("mu", "k_t"):
+        tangent = _tangent(model, system, start, anchors, **{name: 1.0})
+        expected = float(np.asarray(tangent.pressure)[0])
+        assert abs(float(getattr(grad, name)) - expected) < 1e-6 * abs(expected), name
+    assert float(grad.mu) != 0.0
+
+
+def test_edge_contacts_counts_the_limit_and_the_zero_gaps():
+    """A touching pair exactly at zero gap, and a pair whose tangential force sits at
+    mu F_n: each counted once; moved off the edges, none."""
+    from jaxgran.gradients import edge_contacts
+
+    model = jg.ContactModel()
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, mu=0.3, mu_wall=0.3, reset_ratio=1.0)
+    radius = np.array([0.5, 0.5, 0.5, 0.5])
+    particles = jg.make_particles(radius)
+    walls = jg.make_walls(np.zeros(2), np.array([10.0, 10.0]), jnp.float64)
+    pair_fns = jg.PairListFns(box=(10.0, 10.0), max_diameter=1.0, mode="all_pairs")
+    x = jnp.asarray([[2.0, 2.0], [3.0, 2.0], [2.0, 6.0], [2.99, 6.0]])  # gap 0; overlap 0.01
+    pairs = pair_fns.allocate(x)
+    system = jg.System(params, particles, walls)
+    # history of pair (2, 3) at its Coulomb limit: k_t' a |t| = mu k_n' a delta
+    keys = np.asarray(pairs.idx[0]) * 4 + np.asarray(pairs.idx[1])
+    at_limit = float(params.mu) * float(params.k_n) * 0.01 / float(params.k_t)
+    history = jnp.where(jnp.asarray(keys) == 2 * 4 + 3, at_limit, 0.0)
+    state = jg.initial_state(model, system, x, dataclasses.replace(pairs, history=history))
+    state = dataclasses.replace(state, pairs=dataclasses.replace(state.pairs, history=history))
+    edges = edge_contacts(model, system, state)
+    assert (int(edges.near_limit), int(edges.zero_gap)) == (1, 1)
+    off = dataclasses.replace(state, position=x.at[1, 0].set(3.1), pairs=dataclasses.replace(
+        state.pairs, history=0.5 * history))
+    edges = edge_contacts(model, system, off)
+    assert (int(edges.near_limit), int(edges.zero_gap)) == (0, 0)

@@ -30,7 +30,14 @@ from jaxgran.gradients.forward import (
     system_tangent,
     with_params,
 )
-from jaxgran.gradients.implicit import Adjoint, equilibrium, newton_polish, solve_adjoint
+from jaxgran.gradients.held import Edges
+from jaxgran.gradients.implicit import (
+    Adjoint,
+    edge_contacts,
+    equilibrium,
+    newton_polish,
+    solve_adjoint,
+)
 from jaxgran.gradients.quasistatic import (
     StepAnchors,
     Tangent,
@@ -41,8 +48,8 @@ from jaxgran.gradients.quasistatic import (
     record_anchors,
 )
 
-__all__ = ["PARAMETERS", "Adjoint", "Path", "ReplayOutput", "StepAnchors", "Tangent",
-           "TangentOutput", "anchored_path", "cycle_observables", "loop_sensitivities",
+__all__ = ["PARAMETERS", "Adjoint", "Edges", "Path", "ReplayOutput", "StepAnchors", "Tangent",
+           "TangentOutput", "anchored_path", "cycle_observables", "edge_contacts", "loop_sensitivities",
            "loop_tangents", "member_output", "padded_displacements", "equilibrium",
            "newton_polish", "path_events", "quasi_static_tangent", "record_anchors", "replay",
            "run_replay", "solve_adjoint", "system_tangent", "with_params"]

@@ -22,9 +22,14 @@ quasi-static (sticking) stiffness. The history anchors are relative to where the
 relaxation started: moving the starting positions x0 by v shifts every anchor by -T v, so
 dx*/dx0 is the part of the response carried by the tangential springs (zero without
 friction, where the relaxed state does not depend on where the relaxation began within
-its basin). A contact at its Coulomb limit stays at it (its tangential force follows mu
-F_n); contacts that open or close, and slips that start, are outside the linearisation:
-there the map is not differentiable and ``jaxgran.gradients.diagnostics`` counts them.
+its basin). Which contacts are held *sliding* is decided as in the quasi-static tangent
+(:func:`~jaxgran.gradients.held.sliding_sets`): with reset ratio 1, those within
+``Adjoint.slide_tolerance`` of their Coulomb limit stay at it (their tangential force
+follows mu F_n); under a reset ratio below 1 every contact is held sticking (a slip is a
+jump there). Contacts that open or close, and slips that start or stop, are outside the
+linearisation: there the derivative is one-sided. Every backward pass counts the contacts
+within a tolerance of their limit or at zero gap (:func:`edge_contacts`) and warns when
+there are any.
 
 The dashpots do no work at equilibrium (every velocity is zero), so gamma_n' and gamma_t'
 get zero gradient here: the static state does not depend on them once the history is held.
@@ -50,6 +55,7 @@ from jax.scipy.sparse.linalg import gmres
 
 from jaxgran._dataclass import pytree_dataclass, replace
 from jaxgran.forces import compute_forces
+from jaxgran.gradients.held import Edges, edge_counts, sliding_sets, step_forces
 from jaxgran.state import State, System
 
 
@@ -64,6 +70,12 @@ class Adjoint:
       regularization: Tikhonov term relative to the contact stiffness scale (zero modes).
       check: relative residual above which a solve is reported (a ``RuntimeWarning``
         naming what to change); the gradient is still returned.
+      slide_tolerance: with reset ratio 1, a contact whose |F_t| >= (1 - slide_tolerance)
+        mu F_n is held sliding (as ``Tangent.slide_tolerance``); None: every contact sticks.
+        Also the tolerance of :class:`~jaxgran.gradients.held.Edges`' ``near_limit``.
+      gap_tolerance: a pair whose overlap or gap is at most this times the sum of its radii
+        counts as at zero gap (:class:`~jaxgran.gradients.held.Edges`).
+      warn_edges: warn, on every backward pass, when some contact is at an edge.
     """
 
     rtol: float = 1e-11
@@ -71,6 +83,9 @@ class Adjoint:
     maxiter: int = 50
     regularization: float = 1e-10
     check: float = 1e-6
+    slide_tolerance: float | None = 1e-3
+    gap_tolerance: float = 1e-8
+    warn_edges: bool = True
 
 
 @pytree_dataclass
@@ -83,6 +98,8 @@ class Anchor:
       pair_history, wall_history: (C,) and (N, 4) relaxed tangential histories.
       start: (N, 2) where the relaxation started (the history anchors' reference).
       scale: () contact stiffness scale (force / length) of the Tikhonov term.
+      pair_sliding, wall_sliding: (C,), (N, 4) the contacts held sliding.
+      edges: the contacts at which the derivative is one-sided.
     """
 
     position: jnp.ndarray
@@ -91,9 +108,13 @@ class Anchor:
     wall_history: jnp.ndarray
     start: jnp.ndarray
     scale: jnp.ndarray
+    pair_sliding: jnp.ndarray
+    wall_sliding: jnp.ndarray
+    edges: Edges
 
 
-def make_anchor(model, system: System, relaxed: State, start=None) -> Anchor:
+def make_anchor(model, system: System, relaxed: State, start=None,
+                adjoint: Adjoint = Adjoint()) -> Anchor:
     """The anchor of ``relaxed`` (``start``: where its relaxation began; default: itself)."""
     sg = jax.lax.stop_gradient
     start = relaxed.position if start is None else start
@@ -106,32 +127,38 @@ def make_anchor(model, system: System, relaxed: State, start=None) -> Anchor:
         scale = k_n * jnp.sqrt(jnp.maximum(forces.max_overlap, 1e-12) * 0.25)
     else:
         scale = k_n
+    held = (sg(system.params), sg(system.particles), sg(system.walls), sg(relaxed.position),
+            relaxed.pairs.idx, sg(relaxed.pairs.history), sg(relaxed.wall_history))
+    pair_sliding, wall_sliding = sliding_sets(model, *held, adjoint.slide_tolerance)
+    edges = edge_counts(model, *held, limit_tolerance=adjoint.slide_tolerance or 1e-3,
+                        gap_tolerance=adjoint.gap_tolerance)
     return Anchor(position=sg(relaxed.position), idx=relaxed.pairs.idx,
                   pair_history=sg(relaxed.pairs.history), wall_history=sg(relaxed.wall_history),
-                  start=sg(start), scale=scale)
+                  start=sg(start), scale=scale, pair_sliding=pair_sliding,
+                  wall_sliding=wall_sliding, edges=edges)
 
 
-def static_params(params):
-    """The contact constants without dashpots (they do no work at equilibrium)."""
-    zero = jnp.zeros_like(params.gamma_n)
-    return replace(params, gamma_n=zero, gamma_t=zero)
+def edge_contacts(model, system: System, relaxed: State, *,
+                  adjoint: Adjoint = Adjoint()) -> Edges:
+    """The contacts of a relaxed state at which implicit derivatives are one-sided: within
+    ``adjoint.slide_tolerance`` of their Coulomb limit, or at zero gap (host or ``jit``)."""
+    return make_anchor(model, system, relaxed, adjoint=adjoint).edges
 
 
 def displaced_forces(model, system: System, anchor: Anchor, u, start):
     """Forces at the anchor displaced by ``u`` (N, 3): translations and arc lengths R dphi.
 
-    The tangential histories advance by the elastic displacement of each contact, relative
-    to ``start`` moved from ``anchor.start``: the engine's history update with velocity
-    ``u - (start - anchor.start)`` over unit time. Walls are held still.
+    The tangential histories of the sticking contacts advance by their elastic
+    displacement, relative to ``start`` moved from ``anchor.start``: the engine's history
+    update with velocity ``u - (start - anchor.start)`` over unit time; the sliding ones
+    stay at their limit. Walls are held still.
     """
-    particles = system.particles
-    walls = replace(system.walls, velocity_lo=jnp.zeros_like(system.walls.velocity_lo),
-                    velocity_hi=jnp.zeros_like(system.walls.velocity_hi))
-    translation = u[:, :2]
-    rotation = u[:, 2] / particles.radius
-    return compute_forces(model, static_params(system.params), particles, walls,
-                          anchor.position + translation, translation - (start - anchor.start),
-                          rotation, anchor.idx, anchor.pair_history, anchor.wall_history, 1.0)
+    shift = jnp.concatenate([start - anchor.start, jnp.zeros_like(u[:, 2:])], axis=1)
+    zero_pair = jnp.zeros_like(anchor.pair_history)
+    return step_forces(model, system.params, system.particles, system.walls, anchor.position,
+                       anchor.idx, anchor.pair_history, anchor.wall_history,
+                       anchor.pair_sliding, anchor.wall_sliding, u, zero_pair,
+                       jnp.zeros_like(anchor.wall_history), shift)
 
 
 def balance(model, system: System, anchor: Anchor, u, start):
@@ -192,10 +219,25 @@ def _zero_cotangent(x):
     return np.zeros(x.shape, dtype=jax.dtypes.float0)
 
 
+def _report_edges(near_limit, zero_gap, slide_tolerance, gap_tolerance):
+    near_limit, zero_gap = int(np.sum(near_limit)), int(np.sum(zero_gap))
+    if near_limit or zero_gap:
+        warnings.warn(
+            f"implicit gradient at a state with {near_limit} contact(s) within "
+            f"{slide_tolerance:g} of their Coulomb limit and {zero_gap} at zero gap (within "
+            f"{gap_tolerance:g} of the radii): the derivative is one-sided there (a slip "
+            f"that starts or stops, a contact that opens or closes); compare finite "
+            f"differences on both sides, or jaxgran.gradients.implicit.edge_contacts",
+            RuntimeWarning, stacklevel=2)
+
+
 def _displacement_bwd(model, adjoint, residuals, u_bar):
     system, anchor, start = residuals
     lam, residual = solve_adjoint(model, adjoint, system, anchor, start, u_bar)
     jax.debug.callback(_report, residual, adjoint.check)
+    if adjoint.warn_edges:
+        jax.debug.callback(_report_edges, anchor.edges.near_limit, anchor.edges.zero_gap,
+                           adjoint.slide_tolerance or 1e-3, adjoint.gap_tolerance)
     u0 = jnp.zeros_like(u_bar)
     _, vjp = jax.vjp(lambda sy, st: balance(model, sy, anchor, u0, st), system, start)
     system_bar, start_bar = vjp(-lam)
@@ -270,7 +312,7 @@ def equilibrium(model, system: System, relaxed: State, *, start=None, reference_
     """
     own_start = start is None
     reference = start if reference_start is None else reference_start
-    anchor = make_anchor(model, system, relaxed, reference)
+    anchor = make_anchor(model, system, relaxed, reference, adjoint)
     start = anchor.start if own_start else start
     if polish:
         anchor = newton_polish(model, system, anchor, start, steps=polish, adjoint=adjoint)

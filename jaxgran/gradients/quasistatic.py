@@ -55,8 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran._dataclass import pytree_dataclass, replace
-from jaxgran.forces import compute_forces, pair_contacts, wall_contacts
-from jaxgran.gradients.implicit import static_params
+from jaxgran.gradients.held import sliding_sets, step_forces
 from jaxgran.neighbors import remap_history
 from jaxgran.stress import pressure
 from jaxgran.walls import Walls
@@ -144,70 +143,6 @@ def anchors_from_states(states, walls, start_walls, *, axis: int = 0,
     return StepAnchors(position=states.position, idx=states.pairs.idx,
                        pair_history=states.pairs.history, wall_history=states.wall_history,
                        walls=walls, scale=scale)
-
-
-def sliding_sets(model, params, particles, walls, position, idx, pair_history, wall_history,
-                 slide_tolerance):
-    """(C,), (N, 4) masks of the contacts held sliding at a relaxed state: those at their
-    Coulomb limit, with ``reset_ratio = 1`` only (``slide_tolerance`` None: none), except
-    the contacts of a disk whose every contact is at its limit."""
-    if slide_tolerance is None or not model.friction:
-        return jnp.zeros(idx.shape[1], bool), jnp.zeros(position.shape[:1] + (4,), bool)
-    zeros = jnp.zeros_like(position)
-    spin = jnp.zeros(position.shape[0], position.dtype)
-    _, pl = pair_contacts(model, params, particles, position, zeros, spin, idx,
-                          pair_history, 0.0)
-    _, wl = wall_contacts(model, params, particles, walls, position, zeros, spin,
-                          wall_history, 0.0)
-    # Only LAMMPS's rule (reset_ratio 1) slides continuously at the limit; under a reset
-    # ratio below 1 a contact at its limit slips by a jump, so it is held sticking.
-    continuous = params.reset_ratio >= 1.0
-    limit = lambda law, mu: (jnp.abs(law.tangential_force)  # noqa: E731
-                             >= (1 - slide_tolerance) * mu * law.normal_force) & (
-                                 law.normal_force > 0) & continuous
-    pair_sliding, wall_sliding = limit(pl, params.mu), limit(wl, params.mu_wall)
-    # A disk whose every contact slides has no rotational stiffness: its spin is a zero
-    # mode of K that a change of mu loads (the torques mu F_n arm cannot balance), and the
-    # tangent would blow up through it. Such a disk's contacts are held sticking.
-    n = position.shape[0]
-    valid = idx[0] < n
-    ends = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
-    count = lambda pair, wall: (jax.ops.segment_sum(  # noqa: E731
-        jnp.concatenate([pair, pair]).astype(jnp.int32), ends, num_segments=n + 1)[:n]
-        + jnp.sum(wall, axis=1))
-    touching = count(pl.normal_force > 0, wl.normal_force > 0)
-    all_sliding = (touching > 0) & (count(pair_sliding, wall_sliding) == touching)
-    free = jnp.concatenate([all_sliding, jnp.zeros(1, bool)])
-    pair_free = free[jnp.where(valid, idx[0], n)] | free[jnp.where(valid, idx[1], n)]
-    return pair_sliding & ~pair_free, wall_sliding & ~all_sliding[:, None]
-
-
-_NO_CAP = 1e100  # the friction coefficient of a contact held sticking: no cap acts
-
-
-def _pinned(history, sliding):
-    """History inputs that make the cap act on the sliding contacts (sign kept): the
-    trial force is far beyond mu F_n, so the law resets it to reset_ratio mu F_n."""
-    big = 1e6 * (jnp.abs(history) + 1.0)
-    return jnp.where(sliding, jnp.where(history < 0, -big, big), history)
-
-
-def step_forces(model, params, particles, walls, anchor_position, idx, pair_history,
-                wall_history, pair_sliding, wall_sliding, u, eta_pair, eta_wall, shift):
-    """Forces at the anchor displaced by ``u`` (N, 3), histories ``anchor + eta`` advanced by
-    the elastic displacement of ``u - shift`` (sticking, no Coulomb cap), sliding contacts
-    at the limit ``reset_ratio mu F_n``."""
-    walls = replace(walls, velocity_lo=jnp.zeros_like(walls.velocity_lo),
-                    velocity_hi=jnp.zeros_like(walls.velocity_hi))
-    move = u - shift
-    # the sets are held: a sticking contact never meets the cap, a sliding one always does
-    params = replace(params, mu=jnp.where(pair_sliding, params.mu, _NO_CAP),
-                     mu_wall=jnp.where(wall_sliding, params.mu_wall, _NO_CAP))
-    return compute_forces(model, static_params(params), particles, walls,
-                          anchor_position + u[:, :2], move[:, :2],
-                          move[:, 2] / particles.radius, idx,
-                          _pinned(pair_history + eta_pair, pair_sliding),
-                          _pinned(wall_history + eta_wall, wall_sliding), 1.0)
 
 
 def _balance(f, radius):
