@@ -234,8 +234,8 @@ class PairListFns:
 
     def grown(self, *overflowed: PairList) -> Capacity:
         """Buffer sizes that answer the overflow the lists (members or stacked batches)
-        reported: the pair slots sized from the pairs found within reach, jax-md's buffers
-        doubled where they overflowed."""
+        reported: the pair slots sized from the pairs found within reach (and at least
+        1.25 times what they had), jax-md's buffers doubled where they overflowed."""
         room = Capacity()
         for pairs in overflowed:
             have = self.capacity(pairs)
@@ -243,7 +243,10 @@ class PairListFns:
             needed = int(np.max(np.asarray(pairs.needed)))
             slots = have.pairs
             if needed > have.pairs:
-                slots = max(int(np.ceil(needed * self.pair_headroom)), have.pairs + 1)
+                # at least a quarter more: a list that keeps growing (a compression)
+                # reallocates a bounded number of times, whatever the head-room
+                slots = max(int(np.ceil(needed * self.pair_headroom)),
+                            int(np.ceil(1.25 * have.pairs)))
             candidates, cells = have.candidates, have.cells
             if pairs.neighbors is not None:
                 codes = np.asarray(pairs.neighbors.error.code).ravel()

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran.neighbors import remap_history
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
@@ -88,5 +89,11 @@ def test_batched_verlet_step_matches_each_member_alone():
         # to round-off (FMA contraction differs between the batched and the solo program).
         np.testing.assert_allclose(np.asarray(batched.position[k]), np.asarray(alone.position),
                                    rtol=0, atol=1e-11)
-        np.testing.assert_allclose(np.asarray(batched.pairs.history[k]),
-                                   np.asarray(alone.pairs.history), rtol=0, atol=1e-11)
+        # The lists hold other non-touching pairs (they were rebuilt at other times), so
+        # the histories are compared by pair, not by slot.
+        n = alone.position.shape[0]
+        mine = remap_history(alone.pairs.idx, alone.pairs.history, batched.pairs.idx[k], n)
+        np.testing.assert_allclose(np.asarray(batched.pairs.history[k]), np.asarray(mine),
+                                   rtol=0, atol=1e-11)
+        assert np.count_nonzero(np.asarray(mine)) == np.count_nonzero(
+            np.asarray(alone.pairs.history))  # every contact of the member is in the batch

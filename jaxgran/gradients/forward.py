@@ -33,7 +33,7 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran._dataclass import pytree_dataclass, replace
-from jaxgran.neighbors import PairListFns
+from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.protocol.training import COMPRESS
 from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch
@@ -217,10 +217,11 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
 
 
 def doubled_room(pair_fns, state):
-    """``state`` with twice the pair capacity (a replay's capacity is static in its scan,
-    so an overflow anywhere on the path is met by starting it with more room)."""
+    """``state`` with twice the room in every pair-list buffer (a replay's capacity is
+    static in its scan, so an overflow anywhere on the path, of the pair slots or of
+    jax-md's buffers, is met by starting it with more room)."""
     have = PairListFns.capacity(state.pairs)
-    room = dataclasses.replace(have, pairs=2 * have.pairs)
+    room = Capacity(pairs=2 * have.pairs, candidates=2 * have.candidates, cells=2 * have.cells)
     if state.position.ndim == 2:
         pairs = pair_fns.allocate(state.position, previous=state.pairs, room=room)
     else:
