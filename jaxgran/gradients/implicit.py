@@ -197,7 +197,7 @@ def _report(residual, check):
             f"{check:g}): the stiffness at the relaxed state is singular or the relaxation "
             f"did not reach equilibrium. Relax to a tighter force_tolerance, raise "
             f"Adjoint(maxiter=...) / Adjoint(restart=...), or check "
-            f"jaxgran.gradients.diagnostics for contact changes.", RuntimeWarning,
+            f"jaxgran.gradients.edge_contacts for contacts at an edge.", RuntimeWarning,
             stacklevel=2)
 
 
@@ -227,7 +227,7 @@ def _report_edges(near_limit, zero_gap, slide_tolerance, gap_tolerance):
             f"{slide_tolerance:g} of their Coulomb limit and {zero_gap} at zero gap (within "
             f"{gap_tolerance:g} of the radii): the derivative is one-sided there (a slip "
             f"that starts or stops, a contact that opens or closes); compare finite "
-            f"differences on both sides, or jaxgran.gradients.implicit.edge_contacts",
+            f"differences on both sides, or jaxgran.gradients.edge_contacts",
             RuntimeWarning, stacklevel=2)
 
 
