@@ -251,10 +251,11 @@ class PairListFns:
             if pairs.neighbors is not None:
                 codes = np.asarray(pairs.neighbors.error.code).ravel()
                 hit = flags & (codes != 0)
+                # a buffer allocated empty (no pair within reach yet) gets room: 2 x 0 = 0
                 if np.any(hit & ((codes & partition.PEC.NEIGHBOR_LIST_OVERFLOW) != 0)):
-                    candidates *= 2
+                    candidates = max(2 * candidates, 16)
                 if np.any(hit & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
-                    cells *= 2
+                    cells = max(2 * cells, 2)
             room = room.union(Capacity(slots, candidates, cells))
         return room
 

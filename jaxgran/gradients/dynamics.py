@@ -30,7 +30,6 @@ import numpy as np
 from jaxgran import engine
 from jaxgran._dataclass import replace
 from jaxgran.integrate import verlet_step
-from jaxgran.neighbors import Capacity, PairListFns
 
 OVERFLOW_MESSAGE = ("rollout: the pair list overflowed during the rollout, so contacts were "
                     "lost; size it first with jaxgran.gradients.dynamics.with_room(model, "
@@ -117,19 +116,8 @@ def with_room(model, pair_fns, system, state, dt, steps: int, *, global_damping=
     ran = engine.with_room(
         lambda s: (s, fn(s)), state,
         overflowed=lambda out: bool(np.any(np.asarray(out[1].overflow))),
-        regrow=lambda s, out: replace(s, pairs=_regrown(pair_fns, s.position, s.pairs, out[1])),
+        regrow=lambda s, out: replace(s, pairs=pair_fns.grow(s.position, out[1],
+                                                             previous=s.pairs)),
         what="rollout", reallocations=reallocations)
     return ran[0]
 
-
-def _regrown(pair_fns, position, pairs, overflowed):
-    """``pair_fns.grow``, except that a buffer allocated empty (no pair within reach at the
-    start, so jax-md's candidate buffer holds 0) is given room: doubling 0 is 0, and the
-    collision that fills it would overflow at every try."""
-    have = PairListFns.capacity(pairs)
-    room = pair_fns.grown(overflowed)
-    if room == have:
-        room = Capacity(pairs=have.pairs, candidates=max(2 * have.candidates, 2),
-                        cells=max(2 * have.cells, 2))
-    return pair_fns.allocate(position, previous=pairs, room=room,
-                             history_dtype=pairs.history.dtype)
