@@ -27,6 +27,17 @@ def static_params(params):
     return replace(params, gamma_n=zero, gamma_t=zero)
 
 
+def _at_rest(model, params, particles, walls, position, idx, pair_history, wall_history):
+    """Pair and wall ``(geometry, law)`` of a state evaluated at rest, histories as they are."""
+    zeros = jnp.zeros_like(position)
+    spin = jnp.zeros(position.shape[0], position.dtype)
+    pg, pl = pair_contacts(model, params, particles, position, zeros, spin, idx,
+                           pair_history, 0.0)
+    wg, wl = wall_contacts(model, params, particles, walls, position, zeros, spin,
+                           wall_history, 0.0)
+    return pg, pl, wg, wl
+
+
 def sliding_sets(model, params, particles, walls, position, idx, pair_history, wall_history,
                  slide_tolerance):
     """(C,), (N, 4) masks of the contacts held sliding at a relaxed state: those at their
@@ -34,12 +45,8 @@ def sliding_sets(model, params, particles, walls, position, idx, pair_history, w
     the contacts of a disk whose every contact is at its limit."""
     if slide_tolerance is None or not model.friction:
         return jnp.zeros(idx.shape[1], bool), jnp.zeros(position.shape[:1] + (4,), bool)
-    zeros = jnp.zeros_like(position)
-    spin = jnp.zeros(position.shape[0], position.dtype)
-    _, pl = pair_contacts(model, params, particles, position, zeros, spin, idx,
-                          pair_history, 0.0)
-    _, wl = wall_contacts(model, params, particles, walls, position, zeros, spin,
-                          wall_history, 0.0)
+    _, pl, _, wl = _at_rest(model, params, particles, walls, position, idx, pair_history,
+                            wall_history)
     # Only LAMMPS's rule (reset_ratio 1) slides continuously at the limit; under a reset
     # ratio below 1 a contact at its limit slips by a jump, so it is held sticking.
     continuous = params.reset_ratio >= 1.0
@@ -111,12 +118,8 @@ class Edges:
 def edge_counts(model, params, particles, walls, position, idx, pair_history, wall_history,
                 *, limit_tolerance=1e-3, gap_tolerance=1e-8) -> Edges:
     """:class:`Edges` of a relaxed state (evaluated at rest, the histories as they are)."""
-    zeros = jnp.zeros_like(position)
-    spin = jnp.zeros(position.shape[0], position.dtype)
-    pg, pl = pair_contacts(model, params, particles, position, zeros, spin, idx,
-                           pair_history, 0.0)
-    wg, wl = wall_contacts(model, params, particles, walls, position, zeros, spin,
-                           wall_history, 0.0)
+    pg, pl, wg, wl = _at_rest(model, params, particles, walls, position, idx, pair_history,
+                              wall_history)
     n = position.shape[0]
     valid = idx[0] < n
     i, j = jnp.where(valid, idx[0], 0), jnp.where(valid, idx[1], 0)
