@@ -213,9 +213,10 @@ class PairListFns:
                     cell_capacity = 2 * cell_capacity
                 nbrs = _resize(nbrs, capacity, cell_capacity, self._shift(position))
             candidates = _canonical(nbrs.idx, n)
-            needed = jnp.sum(self._within_reach(candidates, position, radius)).astype(jnp.int32)
+            keep = self._within_reach(candidates, position, radius)
+            needed = jnp.sum(keep).astype(jnp.int32)
             slots = max(int(np.ceil(int(needed) * self.pair_headroom)), room.pairs, 1)
-            idx, _ = self._compact(candidates, position, radius, slots)
+            idx = _compact(candidates, keep, n, slots)
         history = jnp.zeros(idx.shape[1], dtype)
         if previous is not None:
             history = remap_history(previous.idx, previous.history, idx, n).astype(dtype)
@@ -282,19 +283,6 @@ class PairListFns:
         reach = radius[i] + radius[j] + self.skin
         return valid & (jnp.sum(r * r, axis=-1) < reach * reach)
 
-    def _compact(self, candidates, position, radius, slots: int):
-        """The candidates within reach, in key order, in ``slots`` slots (empties hold N),
-        and whether they did not fit."""
-        n = position.shape[0]
-        keep = self._within_reach(candidates, position, radius)
-        order = jnp.argsort(~keep, stable=True)  # kept slots first, each group in key order
-        idx = jnp.where(keep[None, :], candidates, n)[:, order]
-        if idx.shape[1] < slots:
-            idx = jnp.concatenate([idx, jnp.full((2, slots - idx.shape[1]), n, idx.dtype)],
-                                  axis=1)
-        count = jnp.sum(keep).astype(jnp.int32)
-        return idx[:, :slots], count
-
     def _shift(self, position):
         return position + jnp.asarray(self.offset, position.dtype)
 
@@ -313,8 +301,10 @@ class PairListFns:
             return pairs
         n = position.shape[0]
         nbrs = pairs.neighbors.update(self._shift(position))
-        idx, count = self._compact(_canonical(nbrs.idx, n), position, pairs.radius,
-                                   pairs.capacity)
+        candidates = _canonical(nbrs.idx, n)
+        keep = self._within_reach(candidates, position, pairs.radius)
+        count = jnp.sum(keep).astype(jnp.int32)
+        idx = _compact(candidates, keep, n, pairs.capacity)
         history = (remap_history(pairs.idx, pairs.history, idx, n) if friction
                    else pairs.history)
         overflow = pairs.overflow | (nbrs.did_buffer_overflow != 0) | (count > pairs.capacity)
@@ -345,6 +335,17 @@ class PairListFns:
             lambda p: p,
             pairs,
         )
+
+
+def _compact(candidates, keep, num_particles: int, slots: int):
+    """The candidates marked ``keep``, in key order, in ``slots`` slots (empties hold N);
+    those past ``slots`` are cut (the caller flags the overflow)."""
+    order = jnp.argsort(~keep, stable=True)  # kept slots first, each group in key order
+    idx = jnp.where(keep[None, :], candidates, num_particles)[:, order]
+    if idx.shape[1] < slots:
+        pad = jnp.full((2, slots - idx.shape[1]), num_particles, idx.dtype)
+        idx = jnp.concatenate([idx, pad], axis=1)
+    return idx[:, :slots]
 
 
 @functools.lru_cache(maxsize=None)
