@@ -1,0 +1,111 @@
+"""Reading a memory back: train at P_1 for ``n`` cycles, then one compression to P_2.
+
+A member of :class:`MemoryReadout` runs a :class:`~jaxgran.protocol.training.CyclicTraining`
+for its own ``n`` (a leaf, so one ensemble holds n = 0, 1, 3, 10, ... on the same packing)
+and then compresses monotonically from where the training left it (the end of cycle n's
+decompression, P ~ 0) to ``p_readout`` (the readout leg), and stops. The readout leg *is*
+the training's compression leg, run by the same ``next_move`` with ``p_max`` replaced by
+``p_readout`` and the loose-start thresholds ``p_zero``, ``loose_ceiling`` rescaled so that
+they stay at the same absolute pressures as in training. n = 0 is the untrained control:
+the packing's first loading, straight to P_2.
+
+Rows of the readout leg carry ``leg = READOUT`` and ``cycle = n``; every accepted readout
+step (and the state the leg starts from) is also a turning point, so the host can count
+the contacts made and broken at every step. The row at ``p_readout`` is ``landed``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from jaxgran._dataclass import pytree_dataclass, replace, select
+from jaxgran.protocol.seam import NO_ERROR, Observation, ProtocolMove
+from jaxgran.protocol.training import CyclicTraining, TrainingParams, TrainingState
+
+READOUT = 2  # the rows' leg code of the readout compression
+
+
+@pytree_dataclass
+class ReadoutParams:
+    """Fields: ``training`` (:class:`TrainingParams`, whose ``n_cycles`` is this member's
+    n, possibly 0) and ``p_readout`` () the pressure the readout leg ends at."""
+
+    training: TrainingParams
+    p_readout: jnp.ndarray
+
+
+@pytree_dataclass
+class ReadoutState:
+    """Fields: ``training`` (:class:`TrainingState`: the clock of both phases),
+    ``reading`` () in the readout leg, ``done`` () the readout has landed."""
+
+    training: TrainingState
+    reading: jnp.ndarray
+    done: jnp.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class MemoryReadout:
+    """``n`` training cycles, then the readout leg to ``p_readout`` (static)."""
+
+    training: CyclicTraining = CyclicTraining()
+
+    @property
+    def pressure(self) -> str:
+        """The stress the driver observes: the training's."""
+        return self.training.pressure
+
+    @staticmethod
+    def params(training: TrainingParams, n_train, p_readout) -> ReadoutParams:
+        """Stacked params: the training's, with per-member ``n_train`` cycles (B,)."""
+        size = training.p_max.shape[0]
+        n = jnp.broadcast_to(jnp.asarray(n_train, jnp.int32), (size,))
+        return ReadoutParams(training=replace(training, n_cycles=n),
+                             p_readout=jnp.broadcast_to(jnp.asarray(
+                                 p_readout, training.p_max.dtype), (size,)))
+
+    @staticmethod
+    def leg_params(params: ReadoutParams) -> TrainingParams:
+        """The training's params that make its compression leg the readout leg."""
+        t, ratio = params.training, params.p_readout / params.training.p_max
+        return replace(t, p_max=params.p_readout, p_zero=t.p_zero / ratio,
+                       loose_ceiling=t.loose_ceiling / ratio)
+
+    def init(self, params: ReadoutParams, first_cycle):
+        pstate, displacement = self.training.init(params.training, first_cycle)
+        false = jnp.zeros((), bool)
+        return ReadoutState(training=pstate, reading=false, done=false), displacement
+
+    def active(self, params: ReadoutParams, pstate: ReadoutState):
+        return ~pstate.done
+
+    def apply(self, params, pstate, system, state, displacement):
+        return self.training.apply(params.training, pstate.training, system, state,
+                                   displacement)
+
+    def next_move(self, params: ReadoutParams, pstate: ReadoutState,
+                  obs: Observation) -> tuple[ProtocolMove, ReadoutState]:
+        train, train_state = self.training.next_move(params.training, pstate.training, obs)
+        leg, leg_state = self.training.next_move(self.leg_params(params), pstate.training, obs)
+        reading = pstate.reading
+        # The training's last move (stop) is already a full compression step from the
+        # unloaded state (or from the relaxed start, n = 0): the readout's first step.
+        switch = ~reading & train.stop & (train.error == NO_ERROR)
+        finished = reading & leg.landed & (leg.error == NO_ERROR)
+        move = select(reading, leg, train)
+        move = replace(move, leg=jnp.where(reading, READOUT, move.leg),
+                       turn=jnp.where(reading, leg.accept, train.turn | switch),
+                       stop=finished)
+        new = ReadoutState(training=select(reading, leg_state, train_state),
+                           reading=reading | switch, done=finished)
+        return move, new
+
+    def error(self, code: int, member: int, params, pstate, obs) -> Exception:
+        """The training's message; in the readout leg with ``p_max`` = ``p_readout``."""
+        training = self.leg_params(params) if bool(pstate.reading) else params.training
+        return self.training.error(code, member, training, pstate.training, obs)
+
+
+__all__ = ["MemoryReadout", "READOUT", "ReadoutParams", "ReadoutState"]

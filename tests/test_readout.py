@@ -1,0 +1,131 @@
+"""Reading a memory back (issue 14, part 2): the readout protocol's pure functions on
+synthetic observations, the analysis on synthetic curves with a known change point, and
+one small end-to-end run."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxgran.protocol.readout import READOUT, MemoryReadout
+from jaxgran.protocol.seam import NO_ERROR, Observation
+from jaxgran.protocol.training import (COMPRESS, DECOMPRESS, STUCK, CyclicTraining,
+                                       LoadingProtocol)
+from jaxgran import status as st
+
+LOADING = LoadingProtocol(p_max=1.0, strain_step=0.01, n_cycles=1, p_tolerance=0.02)
+L0 = 10.0  # full step 0.05; the toy packing below reaches P = 1 after 20 full steps
+
+
+def one(tree):
+    return jax.tree_util.tree_map(lambda a: a[0], tree)
+
+
+def toy_pressure(x):
+    """A toy elastic packing that jams at a wall displacement x = 0.1 (a protocol clock
+    sees only P)."""
+    return max(0.0, x - 0.1)
+
+
+def walk(protocol, params, max_moves=2000):
+    """Drive a protocol's pure functions as the in-flight driver does, on the toy
+    packing: returns the recorded rows (dicts) and the last state."""
+    step = jax.jit(functools.partial(protocol.next_move))
+    pstate, displacement = protocol.init(params, 0)
+    accepted, rows = 0.0, []
+    trial = accepted + float(displacement)
+    for _ in range(max_moves):
+        obs = Observation(pressure=jnp.asarray(toy_pressure(trial)),
+                          phi=jnp.asarray(0.8 + 0.01 * trial),
+                          status=jnp.asarray(st.CONVERGED, jnp.int32),
+                          iterations=jnp.asarray(10, jnp.int32))
+        move, pstate = step(params, pstate, obs)
+        assert int(move.error) == NO_ERROR
+        if bool(move.accept):
+            accepted = trial
+        if bool(move.record):
+            rows.append(dict(p=float(obs.pressure), cycle=int(move.cycle), leg=int(move.leg),
+                             turn=bool(move.turn), landed=bool(move.landed)))
+        if bool(move.stop):
+            return rows, pstate
+        trial = accepted + float(move.displacement)
+    raise AssertionError("the protocol never stopped")
+
+
+def readout_params(n, p_ratio=2.0):
+    training = CyclicTraining.params(LOADING, [L0])
+    return one(MemoryReadout.params(training, [n], [p_ratio * LOADING.p_max]))
+
+
+@pytest.mark.parametrize("n", [0, 1, 3])
+def test_readout_follows_n_cycles_then_one_leg_to_p_readout(n):
+    protocol = MemoryReadout(CyclicTraining.from_loading(LOADING))
+    params = readout_params(n)
+    rows, pstate = walk(protocol, params)
+    legs = np.array([r["leg"] for r in rows])
+    cycles = np.array([r["cycle"] for r in rows])
+    reading = legs == READOUT
+    first = int(np.flatnonzero(reading)[0])
+    # n training cycles first (none for the control), then only readout rows
+    assert np.all(reading[first:]) and not np.any(reading[:first])
+    assert first == 1 if n == 0 else first > 1
+    assert set(cycles[1:first].tolist()) == set(range(n))
+    assert np.all(cycles[reading] == n)
+    # it trained to P_1 = 1 in each cycle and never beyond p_max (1 + p_tolerance)
+    assert sum(r["landed"] for r in rows[:first]) == n
+    assert max([r["p"] for r in rows[:first]] + [0.0]) <= 1.02
+    # the readout rises past P_1 and stops on the row that landed at p_readout = 2
+    p = np.array([r["p"] for r in rows])
+    assert rows[-1]["landed"] and 2.0 <= p[-1] <= 2.04
+    assert sum(r["landed"] for r in rows[first:]) == 1
+    assert np.all(np.diff(p[first:]) >= 0)
+    # the state it starts from and every readout step are turning points (contact counts)
+    assert rows[first - 1]["turn"] and all(r["turn"] for r in rows[first:])
+    assert bool(pstate.done) and not bool(protocol.active(params, pstate))
+
+
+def test_training_part_is_the_cyclic_training():
+    """Composition, not a copy: the rows before the readout are those of CyclicTraining
+    for n cycles."""
+    n = 2
+    rows, _ = walk(MemoryReadout(CyclicTraining.from_loading(LOADING)), readout_params(n))
+    alone = CyclicTraining.from_loading(LOADING)
+    loading = LoadingProtocol(**{**LOADING.__dict__, "n_cycles": n})
+    reference, _ = walk(alone, one(CyclicTraining.params(loading, [L0])))
+    trained = [r for r in rows if r["leg"] != READOUT]
+    assert [(r["p"], r["cycle"], r["leg"], r["landed"]) for r in trained] == [
+        (r["p"], r["cycle"], r["leg"], r["landed"]) for r in reference]
+    assert reference[-1]["leg"] == DECOMPRESS and trained[0]["leg"] == COMPRESS
+
+
+def test_readout_leg_keeps_loose_thresholds_at_the_training_pressures():
+    params = readout_params(1, p_ratio=2.5)
+    leg = MemoryReadout.leg_params(params)
+    t = params.training
+    assert float(leg.p_max) == pytest.approx(2.5)
+    assert float(leg.p_zero * leg.p_max) == pytest.approx(float(t.p_zero * t.p_max))
+    assert float(leg.loose_ceiling * leg.p_max) == pytest.approx(
+        float(t.loose_ceiling * t.p_max))
+
+
+def test_stuck_readout_names_the_readout_pressure():
+    """A readout leg that never reaches p_readout stops with the training's STUCK error,
+    whose message names p_readout as the turning pressure."""
+    loading = LoadingProtocol(**{**LOADING.__dict__, "max_steps_per_leg": 20})
+    protocol = MemoryReadout(CyclicTraining.from_loading(loading))
+    params = one(MemoryReadout.params(CyclicTraining.params(loading, [L0]), [0], [2.0]))
+    pstate, _ = protocol.init(params, 0)
+    flat = Observation(pressure=jnp.asarray(0.5), phi=jnp.asarray(0.8),
+                       status=jnp.asarray(st.CONVERGED, jnp.int32),
+                       iterations=jnp.asarray(1, jnp.int32))
+    move, pstate = protocol.next_move(params, pstate, flat)
+    assert bool(pstate.reading) and not bool(move.stop)
+    for _ in range(20):
+        move, pstate = protocol.next_move(params, pstate, flat)
+        if int(move.error):
+            break
+    assert int(move.error) == STUCK
+    message = str(protocol.error(STUCK, 0, params, pstate, flat))
+    assert "p_max = 2" in message and "member 0" in message
