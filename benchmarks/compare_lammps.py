@@ -247,7 +247,8 @@ def cycle(args):
         run=dict(name="compare_lammps", members=args.members, seed=0, devices=args.devices),
         packing=dict(n=args.cycle_n, phi=0.78),
         contact=dict(**{k: v for k, v in LAW.items()}, mu_wall=0.0, reset_ratio=1.0),
-        protocol=dict(p_max=2.0, strain_step=2e-4, n_cycles=1),
+        protocol=dict(p_max=2.0, strain_step=2e-4, n_cycles=1,
+                      pressure="pairs+walls"),  # LAMMPS: the wall loads
         output=dict(snapshots=False, figures=False)))
     config = config.replace(contact=dict(mu=args.mu))
     packings = build_packings(config)

@@ -69,7 +69,8 @@ def configuration(args) -> jg.Config:
         packing=dict(n=args.n, phi=0.78),
         contact=dict(k_n=1e5, k_t=1e5 * 2 / 7, mu=args.mu, reset_ratio=1.0,
                      **regime["contact"]),
-        protocol=dict(p_max=regime["p_max"], strain_step=2e-4, n_cycles=1),
+        protocol=dict(p_max=regime["p_max"], strain_step=2e-4, n_cycles=1,
+                      pressure="pairs+walls"),  # LAMMPS: the wall loads
         relax=relax, output=dict(snapshots=False, figures=False)))
 
 

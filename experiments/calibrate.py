@@ -96,12 +96,14 @@ def main(argv) -> int:
               f"{lmp['wall_time_s']:.0f} s, A_1 = {lmp['loop_area']:.3e}", flush=True)
         target = dataclasses.replace(target, phi=np.asarray(lmp["phi"]),
                                      pressure=np.asarray(lmp["pressure"]),
+                                     pressure_definition="pairs+walls",  # wall loads
                                      source=f"LAMMPS {lmp['lammps_version']} damped MD, "
                                             f"mu = {args.mu}, k_n = {args.k_n:g}")
     csv = out / "target_loop.csv"
     save_csv(target, csv)
     from_csv = target_from_csv(csv, disk_area=float(np.pi * np.sum(packings[0].radius**2)),
-                               lengths=np.asarray(system0.walls.lengths), p_max=p_max)
+                               lengths=np.asarray(system0.walls.lengths), p_max=p_max,
+                               pressure_definition=target.pressure_definition)
     if args.lammps:
         path_error = float("nan")  # LAMMPS's own path: nothing of jaxgran's to compare
         print(f"target: LAMMPS cycle 1, {target.phi.size} rows", flush=True)

@@ -41,6 +41,9 @@ class LoopTarget:
       phi, pressure: (S,) the target's packing fraction and pressure after each step.
       p_max: pressure scale of the loss.
       source: where it came from (written into the report).
+      pressure_definition: which stress ``pressure`` is of: ``"pairs"`` (a jaxgran run's
+        default) or ``"pairs+walls"`` (wall loads, as LAMMPS's): the replay is compared
+        in the same one (:func:`~jaxgran.stress.observed_pressure`).
     """
 
     displacement: np.ndarray
@@ -48,28 +51,34 @@ class LoopTarget:
     pressure: np.ndarray
     p_max: float
     source: str = ""
+    pressure_definition: str = "pairs"
 
 
-def target_from_rows(rows: dict, member: int, cycles, p_max: float, source: str = "run"):
-    """The steps of ``cycles`` (0-based) of one member of a run's rows."""
+def target_from_rows(rows: dict, member: int, cycles, p_max: float, source: str = "run",
+                     pressure_definition: str = "pairs"):
+    """The steps of ``cycles`` (0-based) of one member of a run's rows (``[protocol].
+    pressure`` of the run: ``pressure_definition``)."""
     sel = (np.asarray(rows["member"]) == member) & np.isin(np.asarray(rows["cycle"]), cycles)
     if not sel.any():
         raise ValueError(f"no rows of member {member} in cycles {cycles}")
     return LoopTarget(displacement=np.asarray(rows["displacement"])[sel],
                       phi=np.asarray(rows["phi"])[sel],
                       pressure=np.asarray(rows["pressure"])[sel], p_max=float(p_max),
-                      source=source)
+                      source=source, pressure_definition=pressure_definition)
 
 
 def save_csv(target: LoopTarget, path) -> None:
     """Write ``phi,pressure`` rows (reduced units) with a comment header."""
     np.savetxt(path, np.column_stack([target.phi, target.pressure]), delimiter=",",
-               header=f"phi,pressure  (reduced units; p_max = {target.p_max}; "
-                      f"source: {target.source})", comments="# ")
+               header=f"phi,pressure  (reduced units; p_max = {target.p_max}; pressure of "
+                      f"{target.pressure_definition}; source: {target.source})",
+               comments="# ")
 
 
-def target_from_csv(path, *, disk_area: float, lengths, p_max: float) -> LoopTarget:
-    """A loop from a CSV of ``phi,pressure`` rows, starting from a box of ``lengths``.
+def target_from_csv(path, *, disk_area: float, lengths, p_max: float,
+                    pressure_definition: str = "pairs") -> LoopTarget:
+    """A loop from a CSV of ``phi,pressure`` rows, starting from a box of ``lengths``
+    (``pressure_definition``: as for :class:`LoopTarget`).
 
     The wall path is the one whose packing fractions are the CSV's: L_x = disk_area /
     (phi L_y), each x wall moving by half the change of L_x.
@@ -83,7 +92,8 @@ def target_from_csv(path, *, disk_area: float, lengths, p_max: float) -> LoopTar
     length_x = disk_area / (phi * float(lengths[1]))
     previous = np.concatenate([[float(lengths[0])], length_x[:-1]])
     return LoopTarget(displacement=0.5 * (previous - length_x), phi=phi, pressure=p,
-                      p_max=float(p_max), source=str(path))
+                      p_max=float(p_max), source=str(path),
+                      pressure_definition=pressure_definition)
 
 
 @dataclasses.dataclass
@@ -148,7 +158,8 @@ class LoopFit:
         params = replace(self.system.params, **self.params_of(theta))
         _, _, out = replay(self.model, self.pair_fns, self.config,
                            replace(self.system, params=params), self.state,
-                           self.target.displacement, affine=self.affine)
+                           self.target.displacement, affine=self.affine,
+                           pressure_definition=self.target.pressure_definition)
         return out.pressure, out.status
 
     def _check(self, status):

@@ -282,9 +282,10 @@ def resume_mismatch(header: dict, config) -> str | None:
     contents changed. A header without a digest (an older jaxgran) is compared by keys.
     """
     from jaxgran.config import Config
+    from jaxgran.results import recorded_config
 
     try:
-        before = Config.from_dict(header.get("config", {})).to_dict()  # defaults filled in
+        before = Config.from_dict(recorded_config(header)).to_dict()  # defaults filled in
     except ConfigError as err:
         return f"its configuration is not valid in this jaxgran ({err})"
     changed = [f"[{s}].{k} {before[s].get(k)!r} -> {v!r}"

@@ -167,6 +167,8 @@ class ProtocolSection:
       max_refinements: step halvings allowed to land on P_max.
       max_steps_per_leg: guard against a leg that never turns.
       axis: the compression axis: 0 (x, the seed's short side) or 1 (y).
+      pressure: which stress P is: ``"pairs"`` (the seed's: disk–disk contacts) or
+        ``"pairs+walls"`` (with the disk–wall contacts: the wall loads at equilibrium).
     """
 
     p_max: float = 2.0
@@ -181,6 +183,7 @@ class ProtocolSection:
     max_refinements: int = 16
     max_steps_per_leg: int = 5000
     axis: int = 0
+    pressure: str = "pairs"
 
     def __post_init__(self):
         self.validate()  # also built directly, as LoadingProtocol, from Python
@@ -210,6 +213,8 @@ class ProtocolSection:
                   "must be an integer >= 1")
         check(self.axis in (0, 1) and is_int(self.axis), "[protocol].axis", self.axis,
               "must be 0 (x) or 1 (y)")
+        check(self.pressure in ("pairs", "pairs+walls"), "[protocol].pressure",
+              self.pressure, 'must be "pairs" (the seed\'s) or "pairs+walls"')
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,9 @@ class ForceResult:
       pair_history: (C,) new tangential history per pair slot.
       wall_history: (N, 4) new tangential history per disk–wall contact.
       wall_force: (4, 2) force the disks exert on each wall (x_lo, x_hi, y_lo, y_hi).
-      stress: (2, 2) Love–Weber stress (compression positive).
+      stress: (2, 2) Love–Weber stress (compression positive), disk–disk and disk–wall
+        contacts.
+      pair_stress: (2, 2) its disk–disk part (the seed's stress).
       boundary_stress: (2, 2) stress from the wall contacts alone, -(1/V) sum x_c F over
         contact points x_c on the walls (all force components, friction included). At
         mechanical equilibrium it equals ``stress``.
@@ -50,6 +52,7 @@ class ForceResult:
     wall_history: jnp.ndarray
     wall_force: jnp.ndarray
     stress: jnp.ndarray
+    pair_stress: jnp.ndarray
     boundary_stress: jnp.ndarray
     num_contacts: jnp.ndarray
     num_wall_contacts: jnp.ndarray
@@ -224,6 +227,7 @@ def compute_forces(
         wall_history=wl.history,
         wall_force=-jnp.sum(wall_f, axis=0),
         stress=stress,
+        pair_stress=pair_stress,
         boundary_stress=boundary_stress,
         num_contacts=num_contacts,
         num_wall_contacts=num_wall,

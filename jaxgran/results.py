@@ -42,10 +42,24 @@ import numpy as np
 from jaxgran.errors import InputError
 
 FORMAT = "jaxgran-results"
+#: Keys whose default changed: a header without them recorded a run with the old value
+#: (the pressure of files written before ``[protocol].pressure`` existed included the
+#: disk–wall contacts).
+LEGACY_DEFAULTS = {("protocol", "pressure"): "pairs+walls"}
 VERSION = 2  # 2: in-flight checkpoints (leaves of the members), rows member by member
 UNITS = ("reduced: length = small-disk diameter, mass = disk mass, time = the unit that "
          "makes k_n' (Hooke: force/length; Hertz: force/length^1.5) and gamma_n' numeric; "
          "P = (sigma_xx + sigma_yy) / 2 is a force per length; energies in force x length")
+
+
+def recorded_config(header: dict) -> dict:
+    """The configuration a results ``header`` records, with :data:`LEGACY_DEFAULTS`
+    filled in where an older jaxgran did not write a key (a dict for ``Config.from_dict``)."""
+    config = {section: dict(keys) for section, keys in header.get("config", {}).items()}
+    for (section, key), value in LEGACY_DEFAULTS.items():
+        config.setdefault(section, {}).setdefault(key, value)
+    return config
+
 
 @dataclasses.dataclass
 class Results:
@@ -76,7 +90,7 @@ class Results:
     def config(self):
         from jaxgran.config import Config
 
-        return Config.from_dict(self.header["config"])
+        return Config.from_dict(recorded_config(self.header))
 
     # -- display ------------------------------------------------------------------------
     # The per-cycle table is :func:`jaxgran.analysis.report.cycle_summary` (no fit).

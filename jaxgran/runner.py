@@ -41,10 +41,16 @@ from jaxgran.results import FORMAT, UNITS, VERSION, Results
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
 SAVE_EVERY_S = 300.0
+PRESSURE_NOTES = {"pairs": "P = (sigma_xx + sigma_yy) / 2 of the disk-disk contacts' "
+                           "Love-Weber stress (the seed's; [protocol].pressure = \"pairs\")",
+                  "pairs+walls": "P = (sigma_xx + sigma_yy) / 2 of the Love-Weber stress of "
+                                 "the disk-disk and disk-wall contacts (= the wall loads at "
+                                 "equilibrium; [protocol].pressure = \"pairs+walls\")"}
 
 
 def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
-        stream=None, chunk_iterations: int | None = None) -> Results:
+        stream=None, chunk_iterations: int | None = None, packings: list | None = None,
+        member_params: list | None = None) -> Results:
     """Train the configured ensemble; write ``out/results.npz`` (and snapshots) as it goes.
 
     Args:
@@ -57,6 +63,10 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
       chunk_iterations: iterations per compiled chunk between progress updates and
         checkpoints (default ``protocol.drive.CHUNK_ITERATIONS``; results do not depend
         on it).
+      packings, member_params: an ensemble that ``config`` alone does not describe (a
+        sweep's merged points, :mod:`jaxgran.sweep`): these packings instead of
+        ``[packing]``'s, and one contact params set per packing (see
+        :func:`jaxgran.build.build`). A resume is then checked against ``config`` only.
 
     Returns:
       The :class:`~jaxgran.results.Results` (``header["complete"]`` is True).
@@ -69,13 +79,17 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
       InputError: an unreadable packing file or results file, or ``out`` is a file.
     """
     out = None if out is None else pathlib.Path(out)
-    previous, packings = check_inputs(config, out, resume=resume)
+    previous, from_files = check_inputs(config, out, resume=resume)
+    packings = from_files if packings is None else packings
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
         return previous
     t0 = time.time()
-    r = build(config, packings)
+    r = build(config, packings, member_params=member_params)
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
+    if member_params is not None:  # the contact constants [contact] does not say
+        header["member_params"] = [{k: float(v) for k, v in vars(p).items()}
+                                   for p in member_params]
     rows_before, keys_before = None, [[] for _ in r.packings]
     first = 0
     if previous is not None:
@@ -311,6 +325,7 @@ def _header(config: Config, packings, relaxation, bound, previous) -> dict:
                  max_steps=tol.max_steps, verlet_bound=bound)
     return dict(
         format=FORMAT, version=VERSION, units=UNITS, config=config.to_dict(),
+        pressure=PRESSURE_NOTES[config.protocol.pressure],
         config_file=config.source, inputs=input_digest(config), members=len(packings), n=int(packings[0].radius.size),
         seeds=[p.seed for p in packings], precision=config.run.precision,
         relaxation=relax, box=[np.asarray(p.hi - p.lo).tolist() for p in packings],

@@ -13,6 +13,14 @@ stress: sigma_xx = (force on the x walls) / L_y and sigma_yy = (force on the y w
 Pressure: ``pressure`` is the 2D mean normal stress P = (sigma_xx + sigma_yy) / 2. The seed
 calls "the trace of the stress tensor" the pressure; :func:`stress_trace` is the plain trace
 sigma_xx + sigma_yy = 2 P. Results files carry both, named.
+
+Which contacts: the seed's stress is "all the binary contact forces and the vectors
+connecting the centers of mass", the disk–disk contacts alone (``"pairs"``, the default of
+``[protocol].pressure``). ``"pairs+walls"`` adds the disk–wall contacts; at mechanical
+equilibrium that sum equals the boundary stress from the wall loads (what LAMMPS's
+wall forces give), while the pair-only stress is a few per cent lower (about 0.935 of it
+at P_max for 256 disks: the disks next to a wall carry part of the load to it directly).
+See docs/physics.md.
 """
 
 from __future__ import annotations
@@ -35,6 +43,26 @@ def love_weber_stress(branch, force, mask, area) -> jnp.ndarray:
     # A reduction, not einsum: a dot_general's blocking (and so its rounding) depends on
     # the batch size and the device count; this sum's order does not.
     return jnp.sum(flat_l[:, :, None] * flat_f[:, None, :], axis=0) / area
+
+
+#: The pressure definitions of ``[protocol].pressure``.
+PRESSURE_DEFINITIONS = ("pairs", "pairs+walls")
+
+
+def observed_stress(forces, definition: str = "pairs") -> jnp.ndarray:
+    """The (2, 2) stress of a force evaluation a protocol observes: the disk–disk stress
+    (``"pairs"``, the seed's) or the whole Love–Weber stress (``"pairs+walls"``)."""
+    if definition == "pairs":
+        return forces.pair_stress
+    if definition == "pairs+walls":
+        return forces.stress
+    raise ValueError(f"unknown pressure definition {definition!r}; use one of "
+                     f"{PRESSURE_DEFINITIONS}")
+
+
+def observed_pressure(forces, definition: str = "pairs") -> jnp.ndarray:
+    """The pressure of :func:`observed_stress` (linear in the forces, as its tangent)."""
+    return pressure(observed_stress(forces, definition))
 
 
 def pressure(stress) -> jnp.ndarray:

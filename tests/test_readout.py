@@ -129,3 +129,60 @@ def test_stuck_readout_names_the_readout_pressure():
     assert int(move.error) == STUCK
     message = str(protocol.error(STUCK, 0, params, pstate, flat))
     assert "p_max = 2" in message and "member 0" in message
+
+
+# -- analysis on synthetic readout legs ---------------------------------------------------
+
+def synthetic_rows(p_change, members=4, below=0.02, above=0.3, seed=0, steps=150):
+    """Rows of ``members`` readout legs from P = 0 to 2 whose slip energy and contact
+    changes per unit P jump from ``below`` to ``above`` at ``p_change`` (with noise and a
+    few pressure drops, as at rearrangements)."""
+    from jaxgran.protocol.readout import READOUT
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for m in range(members):
+        p = np.linspace(0.0, 2.0, steps + 1)
+        p[1:] += rng.normal(0, 0.004, steps)
+        drops = rng.integers(10, steps, 5)
+        p[drops] -= 0.02  # rearrangements: P falls, then rises again
+        p_hat = np.maximum.accumulate(p)
+        rate = np.where(p_hat > p_change, above, below)
+        increments = np.diff(p_hat, prepend=0.0) * rate * rng.uniform(0.5, 1.5, steps + 1)
+        increments[drops] += 0.5 * above * 0.02
+        slip = np.cumsum(increments) * 256
+        made = np.round(increments * 256 * 10)
+        parts.append(dict(member=np.full(steps + 2, m), leg=np.r_[1, np.full(steps + 1, READOUT)],
+                          pressure=np.r_[0.0, p], phi=np.r_[0.8, 0.8 + 0.01 * p_hat],
+                          slip=np.r_[0.0, slip], made=np.r_[np.nan, made],
+                          broken=np.r_[np.nan, made], contacts=np.full(steps + 2, 600)))
+    return {k: np.concatenate([part[k] for part in parts]) for k in parts[0]}
+
+
+@pytest.mark.parametrize("p_change", [0.7, 1.0, 1.3])
+def test_change_point_finds_a_known_kink(p_change):
+    from jaxgran.analysis.readout import change_point, readout_legs
+
+    legs = readout_legs(synthetic_rows(p_change), n_disks=256)
+    assert len(legs) == 4 and legs[0]["slip"][0] == 0 and legs[0]["changes"][0] == 0
+    for key in ("slip", "changes"):
+        fit = change_point(legs, key, 1.0, n_boot=30)
+        assert abs(fit["p_star"] - p_change) < 0.06, fit
+        assert fit["slope_above"] > 5 * fit["slope_below"]
+        assert 0 < fit["p_star_err"] < 0.1
+    ratio = change_point(legs, "slip", 1.0, n_boot=0)["ratio"]
+    if p_change == 1.0:  # the model-free ratio across P_1: the jump of the rates, 15
+        assert 8 < ratio < 25
+    else:  # a kink away from P_1 splits one window: smaller
+        assert 1 < ratio < 8
+
+
+def test_no_memory_gives_ratio_one():
+    from jaxgran.analysis.readout import binned_rates, change_point, readout_legs
+
+    legs = readout_legs(synthetic_rows(5.0, below=0.1), n_disks=256)
+    fit = change_point(legs, "slip", 1.0, n_boot=30)
+    assert 0.7 < fit["ratio"] < 1.4
+    rates = binned_rates(legs, np.linspace(0, 2, 9))
+    assert np.all(np.abs(rates["slip_rate"][1:] / 0.1 - 1) < 0.3)
+    assert np.allclose(rates["stiffness"][1:], 100, rtol=0.05)  # phi = 0.8 + 0.01 p_hat

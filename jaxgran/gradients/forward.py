@@ -37,7 +37,7 @@ from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.protocol.training import COMPRESS
 from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch
-from jaxgran.stress import pressure
+from jaxgran.stress import observed_pressure
 
 PARAMETERS = ("k_n", "k_t", "gamma_n", "gamma_t", "mu", "mu_wall", "reset_ratio")
 
@@ -104,7 +104,7 @@ class Path:
 
 
 def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
-           affine: bool = True, keep_states: bool = False):
+           affine: bool = True, keep_states: bool = False, pressure_definition: str = "pairs"):
     """Quasi-static steps with the given wall displacements, as one pure function.
 
     Args:
@@ -117,6 +117,8 @@ def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 
       axis, affine: the protocol's compression axis and affine pre-displacement.
       keep_states: also return every relaxed state and its walls (for
         :mod:`~jaxgran.gradients.quasistatic`).
+      pressure_definition: the run's ``[protocol].pressure`` (``"pairs"`` or
+        ``"pairs+walls"``), the stress ``output.pressure`` is of.
 
     Returns:
       ``(system, state, ReplayOutput)`` after the last step (outputs (S, ...) or
@@ -125,7 +127,8 @@ def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 
     """
     batched = state.position.ndim == 3
     step = quasi_static_step_batch if batched else quasi_static_step
-    observe = jax.vmap(_observe) if batched else _observe
+    observe = lambda sy, r: _observe(sy, r, pressure_definition)  # noqa: E731
+    observe = jax.vmap(observe) if batched else observe
 
     def body(carry, d):
         sy, s = carry
@@ -139,7 +142,7 @@ def replay(model, pair_fns, config, system, state, displacement, *, axis: int = 
     return system, state, out
 
 
-def _observe(system, result) -> ReplayOutput:
+def _observe(system, result, pressure_definition) -> ReplayOutput:
     s = result.state
     radius = system.particles.radius
     idx = s.pairs.idx
@@ -151,7 +154,7 @@ def _observe(system, result) -> ReplayOutput:
     x, y = s.position[:, 0], s.position[:, 1]
     gaps = jnp.stack([x - walls.lo[0], walls.hi[0] - x, y - walls.lo[1], walls.hi[1] - y],
                      axis=-1)
-    return ReplayOutput(pressure=pressure(result.forces.stress),
+    return ReplayOutput(pressure=observed_pressure(result.forces, pressure_definition),
                         phi=jnp.pi * jnp.sum(radius**2) / walls.area, slip=s.dissipation.slip,
                         contacts=result.forces.num_contacts, status=result.status,
                         iterations=result.iterations,
@@ -180,14 +183,15 @@ def member_output(output: ReplayOutput, k: int, steps: int | None = None) -> Rep
 
 def run_replay(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
                affine: bool = True, tangent=None, reallocations: int = 4,
-               keep_states: bool = False):
+               keep_states: bool = False, pressure_definition: str = "pairs"):
     """:func:`replay` on the host: regrow the pair list on overflow, raise on NaN.
 
     Args:
       tangent: optional ``d_system`` (a pytree like ``system``, e.g. from
         :func:`system_tangent`); then the replay runs under ``jax.jvp`` with the state's
         tangent zero, and the tangents of the outputs are returned too.
-      keep_states: as for :func:`replay` (not with ``tangent``).
+      keep_states, pressure_definition: as for :func:`replay` (not ``keep_states`` with
+        ``tangent``).
 
     Returns:
       ``(system, state, output)``, or with ``tangent``
@@ -195,7 +199,8 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
     """
     def call(s):
         fn = jax.jit(lambda sy: replay(model, pair_fns, config, sy, s, displacement, axis=axis,
-                                       affine=affine, keep_states=keep_states))
+                                       affine=affine, keep_states=keep_states,
+                                       pressure_definition=pressure_definition))
         if tangent is None:
             out = fn(system)
             return out, out
@@ -334,7 +339,8 @@ def path_events(path: Path, output: ReplayOutput, n: int) -> dict:
 
 
 def loop_sensitivities(model, pair_fns, config, system, state, rows: dict, p_max: float, *,
-                       direction: dict, cycles=None, axis: int = 0, affine: bool = True):
+                       direction: dict, cycles=None, axis: int = 0, affine: bool = True,
+                       pressure_definition: str = "pairs"):
     """d A_n and d Phi_n(P_max) along ``direction`` for every member and cycle of a run.
 
     Replays the recorded paths of all members from the run's start (``system``, ``state``:
@@ -345,6 +351,8 @@ def loop_sensitivities(model, pair_fns, config, system, state, rows: dict, p_max
       p_max: the run's turning pressure.
       direction: contact-parameter tangent, e.g. ``{"mu": 1.0}`` for d/d mu.
       cycles: 0-based cycles to report (default: all in the rows).
+      axis, affine, pressure_definition: the run's ``[protocol]`` axis, affine and
+        pressure.
 
     Returns:
       dict of (members, cycles) numpy arrays: ``area``, ``d_area``, ``phi_max``,
@@ -359,7 +367,8 @@ def loop_sensitivities(model, pair_fns, config, system, state, rows: dict, p_max
               else np.asarray(cycles))
     (_, _, out), (_, _, d_out) = run_replay(
         model, pair_fns, config, system, state, padded_displacements(paths), axis=axis,
-        affine=affine, tangent=system_tangent(system, **direction))
+        affine=affine, tangent=system_tangent(system, **direction),
+        pressure_definition=pressure_definition)
     n = state.position.shape[-2]
     shape = (len(paths), cycles.size)
     result = {k: np.full(shape, np.nan) for k in (

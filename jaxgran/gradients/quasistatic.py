@@ -57,7 +57,7 @@ import numpy as np
 from jaxgran._dataclass import pytree_dataclass, replace
 from jaxgran.gradients.held import sliding_sets, step_forces
 from jaxgran.neighbors import remap_history
-from jaxgran.stress import pressure
+from jaxgran.stress import observed_pressure, observed_stress, pressure
 from jaxgran.walls import Walls
 
 
@@ -239,8 +239,8 @@ def _initial_carry(start, anchors, n):
 
 
 def quasi_static_tangent(model, system, start, anchors: StepAnchors, d_params, *,
-                         axis: int = 0, newton: int = 2,
-                         settings: Tangent = Tangent()) -> TangentOutput:
+                         axis: int = 0, newton: int = 2, settings: Tangent = Tangent(),
+                         pressure_definition: str = "pairs") -> TangentOutput:
     """Tangents of every relaxed state of a path along the parameter direction ``d_params``.
 
     Pure JAX (a ``lax.scan`` over the steps); ``jit`` and ``vmap`` (over members or over
@@ -261,6 +261,7 @@ def quasi_static_tangent(model, system, start, anchors: StepAnchors, d_params, *
         their limit, then leave a residual of the order of ``slide_tolerance`` and the
         tangent is the anchored map's derivative only to that order).
       settings: :class:`Tangent`.
+      pressure_definition: the run's ``[protocol].pressure``: the stress ``pressure`` is of.
 
     Returns:
       :class:`TangentOutput`.
@@ -285,7 +286,7 @@ def quasi_static_tangent(model, system, start, anchors: StepAnchors, d_params, *
                          (d_params, eta_in, eta_wall, shift))
         du, residual = _solve(g_u, -rhs, n, settings, f.force.dtype)
         _, d_f = jax.jvp(forces, (u,) + inputs, (du, d_params, eta_in, eta_wall, shift))
-        d_p = jax.jvp(pressure, (f.stress,), (d_f.stress,))[1]
+        d_p = pressure(observed_stress(d_f, pressure_definition))  # P is linear in it
         out = TangentOutput(pressure=d_p, stress=d_f.stress, displacement=du,
                             sliding=pc["sliding"], residual=residual)
         new_tan = (du, d_f.pair_history, d_f.wall_history, a.idx)
@@ -297,7 +298,8 @@ def quasi_static_tangent(model, system, start, anchors: StepAnchors, d_params, *
 
 
 def anchored_path(model, system, start, anchors: StepAnchors, params, *, axis: int = 0,
-                  newton: int = 6, settings: Tangent = Tangent()):
+                  newton: int = 6, settings: Tangent = Tangent(),
+                  pressure_definition: str = "pairs"):
     """The map the quasi-static tangent differentiates, solved by Newton (for checks).
 
     With the parameters ``params`` (the anchors were relaxed with ``system.params``),
@@ -315,7 +317,8 @@ def anchored_path(model, system, start, anchors: StepAnchors, params, *, axis: i
         f, u, pc = _step_map(model, particles, a, system.params, params, carry, settings,
                              axis, newton)
         worst = jnp.max(jnp.abs(_balance(f, particles.radius)))
-        return _carry_of(f, u, pc["anchor"], a), (pressure(f.stress), worst)
+        return _carry_of(f, u, pc["anchor"], a), (observed_pressure(f, pressure_definition),
+                                                  worst)
 
     _, (p, worst) = jax.lax.scan(body, _initial_carry(start, anchors, n), anchors)
     return p, worst
@@ -327,7 +330,7 @@ def as_numpy(tree):
 
 
 def record_anchors(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
-                   affine: bool = True):
+                   affine: bool = True, pressure_definition: str = "pairs"):
     """Replay a path (:func:`~jaxgran.gradients.forward.run_replay`) and keep its states.
 
     Returns:
@@ -342,7 +345,8 @@ def record_anchors(model, pair_fns, config, system, state, displacement, *, axis
     for _ in range(4):
         _, _, (out, (states, walls)) = run_replay(model, pair_fns, config, system, start,
                                                   displacement, axis=axis, affine=affine,
-                                                  keep_states=True)
+                                                  keep_states=True,
+                                                  pressure_definition=pressure_definition)
         if states.pairs.idx.shape[-1] == start.pairs.idx.shape[-1]:
             break
         start = _with_capacity(pair_fns, start, states.pairs.idx.shape[-1])
@@ -367,7 +371,8 @@ def _with_capacity(pair_fns, state, capacity):
 
 def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: float, *,
                   direction: dict, cycles=None, axis: int = 0, affine: bool = True,
-                  newton: int = 2, settings: Tangent = Tangent()):
+                  newton: int = 2, settings: Tangent = Tangent(),
+                  pressure_definition: str = "pairs"):
     """d A_n and d Phi_n(P_max) by the quasi-static tangent, every member and cycle of a run.
 
     The counterpart of :func:`~jaxgran.gradients.forward.loop_sensitivities` (same
@@ -393,11 +398,12 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
               else np.asarray(cycles))
     out, anchors, start = record_anchors(model, pair_fns, config, system, state,
                                          padded_displacements(paths), axis=axis,
-                                         affine=affine)
+                                         affine=affine, pressure_definition=pressure_definition)
     d_params = system_tangent(system, **direction).params
     tangent = jax.jit(jax.vmap(
-        lambda sy, s, a, dp: quasi_static_tangent(model, sy, s, a, dp, axis=axis,
-                                                  newton=newton, settings=settings),
+        lambda sy, s, a, dp: quasi_static_tangent(
+            model, sy, s, a, dp, axis=axis, newton=newton, settings=settings,
+            pressure_definition=pressure_definition),
         in_axes=(0, 0, 1, 0), out_axes=1))
     d_out = tangent(system, start, anchors, d_params)
     n = state.position.shape[-2]

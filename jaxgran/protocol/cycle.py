@@ -18,10 +18,10 @@ from jaxgran.engine import check_relax_config
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, member_states, start_members
 from jaxgran.protocol.training import COMPRESS, DECOMPRESS, CyclicTraining, LoadingProtocol
 
-ROW_KEYS = ("member", "cycle", "leg", "phi", "pressure", "stress", "wall_force", "contacts",
-            "wall_contacts", "sliding", "normal_energy", "tangential_energy", "slip",
-            "contact_damping", "global_damping", "iterations", "status", "landed",
-            "displacement")
+ROW_KEYS = ("member", "cycle", "leg", "phi", "pressure", "stress", "pair_stress",
+            "wall_force", "contacts", "wall_contacts", "sliding", "normal_energy",
+            "tangential_energy", "slip", "contact_damping", "global_damping", "iterations",
+            "status", "landed", "displacement")
 
 
 class Recorder:

@@ -36,7 +36,7 @@ from jaxgran.integrate import evaluate
 from jaxgran.protocol.seam import NO_ERROR, Observation
 from jaxgran.relax import relax_result
 from jaxgran.state import State, System
-from jaxgran.stress import packing_fraction, pressure
+from jaxgran.stress import observed_pressure, packing_fraction
 from jaxgran import status as st
 
 MOVE, RELAX, FINISH, IDLE = 0, 1, 2, 3
@@ -47,8 +47,9 @@ PHASES = ("move", "relax", "finish", "idle")
 class Row:
     """One accepted quasi-static step of one member (units: reduced).
 
-    Fields: ``cycle, leg`` (from 0), ``landed`` (the row at P_max), ``phi``, ``pressure``,
-    ``stress`` (2, 2), ``wall_force`` (4, 2), ``contacts, wall_contacts, sliding``,
+    Fields: ``cycle, leg`` (from 0), ``landed`` (the row at P_max), ``phi``, ``pressure``
+    (the protocol's definition), ``stress`` (2, 2) (all contacts), ``pair_stress`` (2, 2)
+    (disk–disk contacts), ``wall_force`` (4, 2), ``contacts, wall_contacts, sliding``,
     ``normal_energy, tangential_energy``, the cumulative dissipation ``slip,
     contact_damping, global_damping``, the relaxation's ``iterations`` and ``status``, and
     the step's inward wall ``displacement`` (0 on step 0).
@@ -60,6 +61,7 @@ class Row:
     phi: jnp.ndarray
     pressure: jnp.ndarray
     stress: jnp.ndarray
+    pair_stress: jnp.ndarray
     wall_force: jnp.ndarray
     contacts: jnp.ndarray
     wall_contacts: jnp.ndarray
@@ -143,8 +145,8 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
     pstate, displacement = protocol.init(params, first_cycle)
     dtype = state.position.dtype
     zero = jnp.zeros((), dtype)
-    obs = Observation(pressure=pressure(forces.stress), phi=packing_fraction(system.particles.radius, system.walls),
-                      status=jnp.asarray(st.RUNNING, jnp.int32), iterations=jnp.zeros((), jnp.int32))
+    obs = _observe(protocol, system, forces, jnp.asarray(st.RUNNING, jnp.int32),
+                   jnp.zeros((), jnp.int32))
     row = _row(system, relax_result(system, state, forces, loop.status, loop.iteration,
                                     relaxer.config.tolerance), obs, pstate_cycle_leg=(
         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)), landed=jnp.zeros((), bool),
@@ -166,11 +168,18 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
                   relaxations=jnp.zeros((), jnp.int32))
 
 
+def _observe(protocol, system, forces, status, iterations) -> Observation:
+    return Observation(pressure=observed_pressure(forces, protocol.pressure),
+                       phi=packing_fraction(system.particles.radius, system.walls),
+                       status=status, iterations=iterations)
+
+
 def _row(system, result, obs, *, pstate_cycle_leg, landed, displacement) -> Row:
     f, d = result.forces, result.state.dissipation
     cycle, leg = pstate_cycle_leg
     return Row(cycle=cycle.astype(jnp.int32), leg=leg.astype(jnp.int32), landed=landed,
-               phi=obs.phi, pressure=obs.pressure, stress=f.stress, wall_force=f.wall_force,
+               phi=obs.phi, pressure=obs.pressure, stress=f.stress, pair_stress=f.pair_stress,
+               wall_force=f.wall_force,
                contacts=f.num_contacts.astype(jnp.int32),
                wall_contacts=f.num_wall_contacts.astype(jnp.int32),
                sliding=f.num_sliding.astype(jnp.int32), normal_energy=f.normal_energy,
@@ -199,8 +208,7 @@ def _finish_one(relaxer, protocol, params, m: Member, forces, finishing) -> Memb
     state = m.loop.state
     result = relax_result(m.system, state, forces, m.loop.status, m.loop.iteration,
                           relaxer.config.tolerance)
-    obs = Observation(pressure=pressure(forces.stress), phi=packing_fraction(m.system.particles.radius, m.system.walls),
-                      status=m.loop.status, iterations=m.loop.iteration)
+    obs = _observe(protocol, m.system, forces, m.loop.status, m.loop.iteration)
     move, pstate = protocol.next_move(params, m.pstate, obs)
     ok = finishing
     failed = move.error != NO_ERROR

@@ -12,7 +12,10 @@ members and change without recompiling:
   affinely); the driver then relaxes it;
 * ``next_move(params, pstate, observation) -> (ProtocolMove, pstate)``: judge a relaxed
   state and choose the next move;
-* ``active(params, pstate) -> bool``: whether the member still has work to do.
+* ``active(params, pstate) -> bool``: whether the member still has work to do;
+
+and a static attribute ``pressure``, the stress the driver observes and records
+(``"pairs"`` or ``"pairs+walls"``, :func:`~jaxgran.stress.observed_pressure`).
 
 The driver (:mod:`jaxgran.protocol.inflight`) owns everything else: relaxing, recording
 rows and turning points, undoing a rejected step, overflow and status. The cyclic training
@@ -36,7 +39,8 @@ class Observation:
     """What the protocol sees of a relaxed state (all () scalars).
 
     Fields:
-      pressure: mean normal stress (sigma_xx + sigma_yy) / 2 of the relaxed state.
+      pressure: mean normal stress (sigma_xx + sigma_yy) / 2 of the relaxed state, of the
+        protocol's ``pressure`` definition.
       phi: packing fraction between the walls.
       status: the relaxation's status code (:mod:`jaxgran.status`).
       iterations: the relaxation's iterations.

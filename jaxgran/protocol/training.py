@@ -77,15 +77,18 @@ class CyclicTraining:
     """Uniaxial compression–decompression cycles along ``axis`` (static).
 
     Build its params with :meth:`params` from a :data:`LoadingProtocol` (the
-    ``[protocol]`` section) and the starting box lengths.
+    ``[protocol]`` section) and the starting box lengths. ``pressure`` is the stress the
+    driver observes (:func:`~jaxgran.stress.observed_pressure`).
     """
 
     axis: int = 0
     affine: bool = True
+    pressure: str = "pairs"
 
     @staticmethod
     def from_loading(loading: LoadingProtocol) -> "CyclicTraining":
-        return CyclicTraining(axis=loading.axis, affine=loading.affine)
+        return CyclicTraining(axis=loading.axis, affine=loading.affine,
+                              pressure=loading.pressure)
 
     @staticmethod
     def params(loading: LoadingProtocol, length0, dtype=jnp.float64) -> TrainingParams:
