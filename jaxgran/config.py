@@ -1,7 +1,8 @@
 """Run configuration: one frozen dataclass per TOML section, validated before any work.
 
 A run is described by a TOML file with the sections ``[run]``, ``[packing]``, ``[contact]``,
-``[protocol]``, ``[relax]`` and ``[output]``; every key is optional and documented in
+``[protocol]``, ``[relax]`` and ``[output]``, and those of the memory protocols
+(:mod:`jaxgran.config_memory`: ``[perturbation]``); every key is optional and documented in
 ``docs/config.md`` (and in the attribute lists below). An unknown section or key, or an
 invalid value, raises :class:`ConfigError` naming it, before anything is computed.
 
@@ -22,6 +23,7 @@ import pathlib
 import tomllib
 from typing import Any
 
+from jaxgran.config_memory import MEMORY_SECTIONS, PerturbationSection
 from jaxgran.errors import ConfigError, check, is_int, is_real, suggest
 
 
@@ -289,7 +291,8 @@ class OutputSection:
 
 
 _SECTIONS = {"run": RunSection, "packing": PackingSection, "contact": ContactSection,
-             "protocol": ProtocolSection, "relax": RelaxSection, "output": OutputSection}
+             "protocol": ProtocolSection, "relax": RelaxSection, "output": OutputSection,
+             **MEMORY_SECTIONS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,6 +305,7 @@ class Config:
     protocol: ProtocolSection = ProtocolSection()
     relax: RelaxSection = RelaxSection()
     output: OutputSection = OutputSection()
+    perturbation: PerturbationSection = PerturbationSection()
     source: str | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
