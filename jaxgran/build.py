@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -18,7 +19,7 @@ from jaxgran.integrate import critical_time_step
 from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, random_packing
 from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
-from jaxgran.protocol.ensemble import prepare_ensemble
+from jaxgran.protocol.ensemble import prepare_ensemble, stack
 from jaxgran.protocol.training import LoadingProtocol
 from jaxgran.relax import DampedConfig, FireConfig, Tolerance
 
@@ -60,13 +61,24 @@ def dtype_of(config: Config):
     return jnp.float64 if config.run.precision == "float64" else jnp.float32
 
 
-def build(config: Config, packings: list | None = None) -> Run:
-    """Assemble the run of ``config`` (``packings``: use these instead of building them)."""
+def build(config: Config, packings: list | None = None, *,
+          member_params: list | None = None) -> Run:
+    """Assemble the run of ``config`` (``packings``: use these instead of building them).
+
+    ``member_params``: one ``ContactParams`` per packing (from :func:`build_model` of each
+    member's configuration) instead of ``[contact]``'s one set; ``Run.params`` is then
+    their stack and the time step is sized for the stiffest member (:func:`stiffest_params`).
+    The contact law itself (``normal``, ``friction``) is ``config``'s for every member.
+    """
     packings = build_packings(config) if packings is None else packings
     model, params = build_model(config)
-    relaxation, bound = build_relaxation(config, model, params, packings)
-    pair_fns, system, state = prepare_ensemble(model, params, packings,
-                                               dtype=dtype_of(config), skin=config.run.skin)
+    shared, sizing = params, params
+    if member_params is not None:
+        params, shared, sizing = stack(member_params), None, stiffest_params(member_params)
+    relaxation, bound = build_relaxation(config, model, sizing, packings)
+    pair_fns, system, state = prepare_ensemble(model, shared, packings, dtype=dtype_of(config),
+                                               skin=config.run.skin,
+                                               member_params=member_params)
     loading = config.protocol
     lengths = np.stack([np.asarray(p.hi - p.lo, float) for p in packings])
     protocol, protocol_params = build_training(loading, lengths, dtype_of(config))
@@ -105,6 +117,13 @@ def build_model(config: Config):
                             mu_wall=c.mu_wall, reset_ratio=c.reset_ratio,
                             dtype=dtype_of(config))
     return model, params
+
+
+def stiffest_params(member_params: list):
+    """The leaf-wise largest of ``member_params``: its Verlet bound
+    (:func:`~jaxgran.integrate.critical_time_step`, which falls as k_n' and k_t' grow) is
+    at most every member's, so one time step sized from it is stable for all."""
+    return jax.tree_util.tree_map(lambda *leaves: jnp.max(jnp.stack(leaves)), *member_params)
 
 
 def build_protocol(config: Config) -> LoadingProtocol:

@@ -4,6 +4,7 @@
     jaxgran analyze DIR [--json|--csv]    per-cycle table and power-law fits
     jaxgran plot DIR [--member K]         the seed's figures into DIR/figures
     jaxgran config                        print every configuration key with its default
+    jaxgran sweep SWEEP.toml --out DIR    a grid of runs, a summary table, the collapse
 
 Reduced units throughout: length = small-disk diameter, mass = disk mass; P is the 2D mean
 normal stress (sigma_xx + sigma_yy) / 2, a force per length. The CLI runs in float64
@@ -25,6 +26,7 @@ examples:
   jaxgran analyze out/quick --json > fits.json
   jaxgran analyze out/quick --csv table.csv
   jaxgran plot out/quick --member 2
+  jaxgran sweep experiments/sweep_mu.toml --out out/sweep_mu
 
 An interrupted `jaxgran run` resumes from its last finished cycle when run again with the
 same configuration and --out folder. Every configuration key is documented in
@@ -70,6 +72,18 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--member", type=int, default=0, metavar="K",
                       help="the member whose loops Fig. 3 and Fig. 8 show (default 0)")
     sub.add_parser("config", help="print every configuration key with its default")
+    sweep = sub.add_parser("sweep", help="run a grid of configurations and compare them",
+                           description="Run every point of SWEEP.toml's grid (docs/sweeps.md) "
+                           "into DIR/<point> (points that differ only in contact constants "
+                           "as one ensemble; rerun to resume), then write DIR/summary.txt, "
+                           ".csv, .json and the collapse figure DIR/collapse.png.")
+    sweep.add_argument("sweep", type=pathlib.Path, help="the sweep file")
+    sweep.add_argument("--out", type=pathlib.Path, required=True, help="output folder")
+    sweep.add_argument("--quiet", action="store_true", help="no progress line")
+    sweep.add_argument("--summary-only", action="store_true",
+                       help="run nothing: summarise the points already in DIR")
+    sweep.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
+    sweep.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples")
     return parser
 
 
@@ -86,8 +100,8 @@ def main(argv=None) -> int:
     from jaxgran.errors import UserError
 
     try:
-        return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config}[
-            args.command](args)
+        return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config,
+                "sweep": _sweep}[args.command](args)
     except (UserError, FileNotFoundError) as err:
         if args.debug:
             raise
@@ -102,6 +116,8 @@ def _run(args) -> int:
     config = Config.from_toml(args.config)
     if args.cycles is not None:
         config = config.replace(protocol={"n_cycles": args.cycles})
+    if config.readout.enabled:
+        return _run_readout(args, config)
     from jaxgran.runner import check_inputs, run
 
     with warnings.catch_warnings():  # refusals before the banner; run() gives the warnings
@@ -132,6 +148,31 @@ def _run(args) -> int:
         from jaxgran.plots import plot
 
         figures = plot(results, args.out / "figures", analysis)
+        for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
+            print(line, file=sys.stderr)
+    return 0
+
+
+def _run_readout(args, config) -> int:
+    """``[readout]``: train each packing for every n of ``after_cycles``, then read out."""
+    from jaxgran.analysis.readout import format_readout, readout_summary
+    from jaxgran.protocol.readout_run import run_readout
+
+    r = config.readout
+    print(f"jaxgran run {args.config} -> {args.out}: readout of {config.members} x "
+          f"{config.packing.n} disks after n = {list(r.after_cycles)} cycles at P_1 = "
+          f"{config.protocol.p_max:g}, to P_2 = {r.p_ratio * config.protocol.p_max:g} "
+          f"(reduced units: length = small diameter, mass = disk mass; a readout run "
+          f"cannot be resumed)", file=sys.stderr)
+    results = run_readout(config, args.out, progress=not args.quiet)
+    h = results.header
+    print(f"done: {h['relaxations']} relaxations ({h['not_converged']} not converged), "
+          f"{h['wall_time_s']:.0f} s; wrote {args.out / 'results.npz'}", file=sys.stderr)
+    print(format_readout(readout_summary(results)))
+    if config.output.figures:
+        from jaxgran.plots import plot
+
+        figures = plot(results, args.out / "figures")
         for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
             print(line, file=sys.stderr)
     return 0
@@ -183,6 +224,27 @@ def _config(args) -> int:
         for key, value in values.items():
             print(f"{key} = {json.dumps(value)}")
         print()
+    return 0
+
+
+def _sweep(args) -> int:
+    from jaxgran.sweep import format_summary, load_sweep, run_sweep, summarize, write_summary
+
+    sweep = load_sweep(args.sweep)
+    if not args.summary_only:
+        print(f"jaxgran sweep {args.sweep} -> {args.out}: {len(sweep.points)} points in "
+              f"{len(sweep.groups())} ensemble(s) (reduced units: length = small diameter, "
+              f"mass = disk mass)", file=sys.stderr)
+        try:
+            run_sweep(sweep, args.out, progress=not args.quiet)
+        except KeyboardInterrupt:
+            print(f"\ninterrupted: the finished cycles are saved under {args.out}; rerun the "
+                  f"same command to resume", file=sys.stderr)
+            return 130
+    summary = summarize(sweep, args.out, n_min=args.n_min, n_boot=args.bootstrap)
+    print(format_summary(summary))
+    for path in write_summary(summary, args.out):
+        print(f"wrote {path}", file=sys.stderr)
     return 0
 
 

@@ -19,30 +19,43 @@ def stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin: float = 0.1):
+def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin: float = 0.1,
+                     member_params: list | None = None):
     """Systems, states and one pair-list factory for a list of packings of one size.
 
     Args:
-      model, params: the contact law (one parameter set for every member).
+      model, params: the contact law (one parameter set for every member; None when
+        ``member_params`` is given).
       packings: starting configurations with the same number of disks and box size.
-      dtype: floating dtype (default: that of ``params``).
+      dtype: floating dtype (default: that of the params).
+      member_params: one ``ContactParams`` per packing, instead of ``params``: members of
+        one ensemble with their own contact constants (a sweep over mu runs as one
+        vmapped ensemble). The stacked system carries them leaf by leaf; the time step is
+        the caller's to size for the stiffest (:func:`jaxgran.build.stiffest_params`).
 
     Returns:
       ``(pair_fns, system, state)`` with ``system`` and ``state`` stacked over members.
     """
     if not packings:
         raise ValueError("an ensemble needs at least one packing")
+    if (params is None) == (member_params is None):
+        raise ValueError("give either params (one set for every member) or member_params "
+                         "(one set per packing), not both and not neither")
+    if member_params is not None and len(member_params) != len(packings):
+        raise ValueError(f"member_params has {len(member_params)} entries for "
+                         f"{len(packings)} packings: give one per packing")
+    per_member = [params] * len(packings) if member_params is None else list(member_params)
     n = {p.position.shape[0] for p in packings}
     lengths = {tuple(np.round(p.hi - p.lo, 9)) for p in packings}
     if len(n) != 1 or len(lengths) != 1:
         raise ValueError("ensemble members must have the same number of disks and box size; "
                          f"got N in {sorted(n)} and boxes {sorted(lengths)}")
-    dtype = dtype or params.k_n.dtype
+    dtype = dtype or per_member[0].k_n.dtype
     first = packings[0]
     pair_fns = pair_list_fns(first.hi - first.lo, first.radius, skin=skin)
     systems, positions, lists = [], [], []
-    for p in packings:
-        systems.append(System(params, p.particles(dtype), p.walls(dtype)))
+    for p, own in zip(packings, per_member):
+        systems.append(System(own, p.particles(dtype), p.walls(dtype)))
         x = jnp.asarray(p.position, dtype)
         positions.append(x)
         lists.append(pair_fns.allocate(x, radius=p.radius))

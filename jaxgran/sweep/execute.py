@@ -1,0 +1,139 @@
+"""Run a sweep: every group of points as one ensemble, each point's results in its folder.
+
+Layout of ``--out DIR``:
+
+* ``DIR/<point>/results.npz``: every point's results, readable by ``jaxgran analyze`` and
+  ``jaxgran plot``;
+* ``DIR/.ensembles/<key>/results.npz``: the merged ensemble of a group of points that
+  differ only in contact constants (``<key>``: :attr:`~jaxgran.sweep.spec.Group.key`), with
+  its checkpoint, and ``sweep.json`` naming which members are which point.
+
+Resuming. A point alone in its group is a plain ``jaxgran run`` into ``DIR/<point>`` and
+resumes as one. A merged group is checkpointed in its ``.ensembles`` folder (the runner's
+checkpoint, after every cycle a member finishes); each point's ``results.npz`` is rewritten
+from it (its members' rows, table and contacts, renumbered from 0; no checkpoint) when the
+group finishes or is interrupted. Rerunning ``jaxgran sweep`` resumes every group where it
+stopped; raising ``n_cycles`` extends them.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import re
+import sys
+
+import numpy as np
+
+from jaxgran import status as st
+from jaxgran.build import build_model, build_packings
+from jaxgran.checks import input_digest
+from jaxgran.errors import UserError
+from jaxgran.results import Results
+from jaxgran.sweep.spec import Group, Sweep
+
+ENSEMBLES = ".ensembles"
+#: header entries that hold one value per member (sliced when a point is split off)
+PER_MEMBER = ("seeds", "box", "evaluations", "idle_evaluations", "max_overlap_at_p_max",
+              "member_params")
+
+
+def run_sweep(sweep: Sweep, out, *, progress: bool = True, stream=None) -> list[pathlib.Path]:
+    """Run (or resume) every point of ``sweep`` into ``out``.
+
+    Every point's configuration is checked first (:func:`jaxgran.runner.check_inputs`), so
+    a point that cannot run stops the sweep before any work.
+
+    Returns:
+      The points' folders, in grid order.
+    """
+    from jaxgran.errors import ConfigError
+    from jaxgran.runner import check_inputs
+
+    out = pathlib.Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder; choose a folder")
+    groups = sweep.groups()
+    for group in groups:
+        for point in group.points:
+            try:
+                check_inputs(point.config, None)
+            except UserError as err:
+                raise type(err)(f"{sweep.source}: point {point.name}: {err}") from None
+    for g, group in enumerate(groups):
+        if progress:
+            names = ", ".join(p.name for p in group.points)
+            print(f"sweep {sweep.name}: group {g + 1} of {len(groups)} ({group.members} "
+                  f"members: {names})", file=stream or sys.stderr)
+        run_group(sweep, group, out, progress=progress, stream=stream)
+    return [out / p.name for p in sweep.points]
+
+
+def run_group(sweep: Sweep, group: Group, out: pathlib.Path, *, progress: bool = True,
+              stream=None) -> None:
+    """Run one group: a single point into its folder, several as one merged ensemble."""
+    from jaxgran.runner import run
+
+    if len(group.points) == 1:
+        point = group.points[0]
+        run(point.config, out / point.name, progress=progress, stream=stream)
+        return
+    folder = out / ENSEMBLES / group.key
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "sweep.json").write_text(json.dumps(dict(
+        sweep=sweep.name, source=sweep.source, units="reduced: length = small-disk "
+        "diameter, mass = disk mass",
+        points=[dict(name=p.name, values=p.values, members=list(s))
+                for p, s in zip(group.points, group.slices)]), indent=1) + "\n")
+    packings = [pk for p in group.points for pk in build_packings(p.config)]
+    member_params = [build_model(p.config)[1] for p in group.points
+                     for _ in range(p.config.members)]
+    try:
+        run(group.merged_config(sweep.name), folder, progress=progress, stream=stream,
+            packings=packings, member_params=member_params)
+    finally:  # also on an interrupt: the points show what the checkpoint holds
+        if (folder / "results.npz").exists():
+            split_ensemble(Results.load(folder), group, out, folder)
+
+
+def split_ensemble(merged: Results, group: Group, out: pathlib.Path, folder) -> None:
+    """Write each point's ``results.npz`` from the merged ensemble's results."""
+    for point, (a, b) in zip(group.points, group.slices):
+        point_results(merged, point, a, b, folder).save(out / point.name)
+
+
+def point_results(merged: Results, point, a: int, b: int, folder) -> Results:
+    """The results of members ``a .. b-1`` of ``merged`` as a run of ``point`` alone."""
+    rows = merged.rows
+    mine = (rows["member"] >= a) & (rows["member"] < b)
+    rows = {k: v[mine] for k, v in rows.items()}
+    rows["member"] = rows["member"] - a
+    header = dict(merged.header)
+    for key in PER_MEMBER:
+        if key in header:
+            header[key] = header[key][a:b]
+    header.pop("checkpoint", None)  # the checkpoint is the ensemble's
+    header.update(config=point.config.to_dict(), inputs=input_digest(point.config),
+                  members=b - a, relaxations=int(rows["status"].size),
+                  not_converged=int(np.sum(rows["status"] != st.CONVERGED)),
+                  force_evaluations=int(np.sum(rows["iterations"])),
+                  warnings=_own_warnings(header.get("warnings", []), a, b),
+                  sweep=dict(point=point.name, values=point.values, members=[a, b],
+                             ensemble=f"../{ENSEMBLES}/{pathlib.Path(folder).name}",
+                             note=f"members {a} .. {b - 1} of the merged ensemble, which "
+                             f"holds the checkpoint: rerun `jaxgran sweep` to resume"))
+    return Results(header=header, rows=rows,
+                   table={k: np.asarray(v)[a:b] for k, v in merged.table.items()},
+                   contact_keys=merged.contact_keys[a:b], checkpoint=None)
+
+
+def _own_warnings(warnings: list, a: int, b: int) -> list:
+    """The warnings about members a .. b-1 (``member k: ...``), renumbered from 0."""
+    kept = []
+    for text in warnings:
+        found = re.match(r"member (\d+):", text)
+        if found is None:
+            kept.append(text)
+        elif a <= int(found.group(1)) < b:
+            kept.append(f"member {int(found.group(1)) - a}:{text[found.end():]}")
+    return kept
