@@ -116,6 +116,8 @@ def _run(args) -> int:
     config = Config.from_toml(args.config)
     if args.cycles is not None:
         config = config.replace(protocol={"n_cycles": args.cycles})
+    if config.readout.enabled:
+        return _run_readout(args, config)
     from jaxgran.runner import check_inputs, run
 
     with warnings.catch_warnings():  # refusals before the banner; run() gives the warnings
@@ -146,6 +148,31 @@ def _run(args) -> int:
         from jaxgran.plots import plot
 
         figures = plot(results, args.out / "figures", analysis)
+        for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
+            print(line, file=sys.stderr)
+    return 0
+
+
+def _run_readout(args, config) -> int:
+    """``[readout]``: train each packing for every n of ``after_cycles``, then read out."""
+    from jaxgran.analysis.readout import format_readout, readout_summary
+    from jaxgran.protocol.readout_run import run_readout
+
+    r = config.readout
+    print(f"jaxgran run {args.config} -> {args.out}: readout of {config.members} x "
+          f"{config.packing.n} disks after n = {list(r.after_cycles)} cycles at P_1 = "
+          f"{config.protocol.p_max:g}, to P_2 = {r.p_ratio * config.protocol.p_max:g} "
+          f"(reduced units: length = small diameter, mass = disk mass; a readout run "
+          f"cannot be resumed)", file=sys.stderr)
+    results = run_readout(config, args.out, progress=not args.quiet)
+    h = results.header
+    print(f"done: {h['relaxations']} relaxations ({h['not_converged']} not converged), "
+          f"{h['wall_time_s']:.0f} s; wrote {args.out / 'results.npz'}", file=sys.stderr)
+    print(format_readout(readout_summary(results)))
+    if config.output.figures:
+        from jaxgran.plots import plot
+
+        figures = plot(results, args.out / "figures")
         for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
             print(line, file=sys.stderr)
     return 0

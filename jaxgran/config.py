@@ -23,7 +23,7 @@ import pathlib
 import tomllib
 from typing import Any
 
-from jaxgran.config_memory import MEMORY_SECTIONS, PerturbationSection
+from jaxgran.config_memory import MEMORY_SECTIONS, PerturbationSection, ReadoutSection
 from jaxgran.errors import ConfigError, check, is_int, is_real, suggest
 
 
@@ -306,6 +306,7 @@ class Config:
     relax: RelaxSection = RelaxSection()
     output: OutputSection = OutputSection()
     perturbation: PerturbationSection = PerturbationSection()
+    readout: ReadoutSection = ReadoutSection()
     source: str | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):

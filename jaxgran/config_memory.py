@@ -57,5 +57,39 @@ class PerturbationSection:
         return self.from_cycle > 0
 
 
+@dataclasses.dataclass(frozen=True)
+class ReadoutSection:
+    """``[readout]``: reading a memory back (issue 14, part 2; ``jaxgran run`` with this
+    section runs :func:`jaxgran.protocol.readout_run.run_readout`).
+
+    Attributes:
+      after_cycles: the training cycles n at ``[protocol].p_max`` = P_1 before the readout,
+        one member per packing and n; 0 is the untrained control (the packing's first
+        loading goes straight to P_2). ``[protocol].n_cycles`` is not used. Empty (the
+        default): no readout, an ordinary training run.
+      p_ratio: the readout leg compresses to P_2 = ``p_ratio * p_max``.
+      step_ratio: the readout's wall step over ``[protocol].strain_step``'s (below 1: a
+        finer readout, to resolve the change at P_1).
+    """
+
+    after_cycles: tuple = ()
+    p_ratio: float = 2.0
+    step_ratio: float = 1.0
+
+    def validate(self):
+        check(all(is_int(n) and n >= 0 for n in self.after_cycles), "[readout].after_cycles",
+              list(self.after_cycles), "must be a list of integers >= 0 (0: the control)")
+        check(len(set(self.after_cycles)) == len(self.after_cycles),
+              "[readout].after_cycles", list(self.after_cycles), "must not repeat a value")
+        check(is_real(self.p_ratio) and self.p_ratio > 1, "[readout].p_ratio", self.p_ratio,
+              "must be > 1 (the readout compresses beyond the training pressure)")
+        check(is_real(self.step_ratio) and 0 < self.step_ratio <= 1, "[readout].step_ratio",
+              self.step_ratio, "must lie in (0, 1]")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.after_cycles)
+
+
 #: The sections of this module, for :data:`jaxgran.config._SECTIONS`.
-MEMORY_SECTIONS = {"perturbation": PerturbationSection}
+MEMORY_SECTIONS = {"perturbation": PerturbationSection, "readout": ReadoutSection}

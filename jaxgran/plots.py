@@ -84,7 +84,8 @@ class Figures(dict):
 
 def plot(results, folder=None, analysis: dict | None = None, *, member: int = 0,
          dpi: int = 130) -> Figures:
-    """Draw every figure of ``results``; write them as PNG into ``folder`` if given.
+    """Draw every figure of ``results``; write them as PNG into ``folder`` if given (a
+    readout run's are those of :func:`jaxgran.plots_memory.memory_figures`).
 
     Args:
       results: a :class:`~jaxgran.results.Results`.
@@ -97,11 +98,14 @@ def plot(results, folder=None, analysis: dict | None = None, *, member: int = 0,
       :class:`Figures` (a dict name -> Figure, with ``skipped`` and ``paths``).
     """
     from jaxgran.analysis.report import analyze
+    from jaxgran.plots_memory import memory_figures  # it imports this module
 
     _check_member(results, member)
     analysis = analysis or analyze(results)
     figures = Figures()
-    for name, draw in (("fig3_loops", lambda: plot_loops(results, member=member)),
+    # a readout run has its own figures (jaxgran.plots_memory), no training loops
+    for name, draw in memory_figures(results) or (
+                       ("fig3_loops", lambda: plot_loops(results, member=member)),
                        ("fig4_area", lambda: plot_area(results, analysis)),
                        ("fig5_compaction", lambda: plot_compaction(results, analysis)),
                        ("fig6_slip", lambda: plot_slip(results, analysis)),

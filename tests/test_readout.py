@@ -54,9 +54,9 @@ def walk(protocol, params, max_moves=2000):
     raise AssertionError("the protocol never stopped")
 
 
-def readout_params(n, p_ratio=2.0):
+def readout_params(n, p_ratio=2.0, step_ratio=1.0):
     training = CyclicTraining.params(LOADING, [L0])
-    return one(MemoryReadout.params(training, [n], [p_ratio * LOADING.p_max]))
+    return one(MemoryReadout.params(training, [n], [p_ratio * LOADING.p_max], step_ratio))
 
 
 @pytest.mark.parametrize("n", [0, 1, 3])
@@ -84,6 +84,15 @@ def test_readout_follows_n_cycles_then_one_leg_to_p_readout(n):
     # the state it starts from and every readout step are turning points (contact counts)
     assert rows[first - 1]["turn"] and all(r["turn"] for r in rows[first:])
     assert bool(pstate.done) and not bool(protocol.active(params, pstate))
+
+
+def test_step_ratio_refines_the_readout_leg_only():
+    protocol = MemoryReadout(CyclicTraining.from_loading(LOADING))
+    coarse, _ = walk(protocol, readout_params(1))
+    fine, _ = walk(protocol, readout_params(1, step_ratio=0.25))
+    loaded = lambda rows, leg: sum(r["leg"] == leg and r["p"] > 0.1 for r in rows)  # noqa
+    assert loaded(fine, COMPRESS) == loaded(coarse, COMPRESS)
+    assert 3.5 < loaded(fine, READOUT) / loaded(coarse, READOUT) < 4.5
 
 
 def test_training_part_is_the_cyclic_training():
@@ -186,3 +195,92 @@ def test_no_memory_gives_ratio_one():
     rates = binned_rates(legs, np.linspace(0, 2, 9))
     assert np.all(np.abs(rates["slip_rate"][1:] / 0.1 - 1) < 0.3)
     assert np.allclose(rates["stiffness"][1:], 100, rtol=0.05)  # phi = 0.8 + 0.01 p_hat
+
+
+# -- end to end ---------------------------------------------------------------------------
+
+SMALL = {"run": {"members": 1, "name": "readout-test"}, "packing": {"n": 40, "phi": 0.76},
+         "protocol": {"p_max": 10.0, "strain_step": 3e-3, "n_cycles": 1},
+         "readout": {"after_cycles": [0, 1], "p_ratio": 2.0, "step_ratio": 0.5}}
+
+
+@pytest.fixture(scope="module")
+def small_readout(tmp_path_factory):
+    from jaxgran.config import Config
+    from jaxgran.protocol.readout_run import run_readout
+
+    config = Config.from_dict(SMALL)
+    out = tmp_path_factory.mktemp("readout")
+    return config, run_readout(config, out, progress=False), out
+
+
+@pytest.mark.integration
+def test_small_readout_run(small_readout):
+    from jaxgran.results import Results
+
+    config, results, out = small_readout
+    rows, info = results.rows, results.header["readout"]
+    assert info["member_n"] == [0, 1] and info["p_readout"] == 20.0
+    assert np.all(rows["status"] == st.CONVERGED)
+    for m, n in enumerate(info["member_n"]):
+        sel = rows["member"] == m
+        leg, p = rows["leg"][sel], rows["pressure"][sel]
+        reading = np.flatnonzero(leg == READOUT)
+        assert reading[0] == (1 if n == 0 else reading[0]) and np.all(np.diff(reading) == 1)
+        assert reading[-1] == sel.sum() - 1  # nothing after the readout
+        assert rows["landed"][sel][-1] and 20.0 <= p[-1] <= 20.0 * 1.02
+        assert np.sum(rows["landed"][sel]) == n + 1
+        # the contacts made and broken at every step account for the change in number
+        made, broken = rows["made"][sel][reading], rows["broken"][sel][reading]
+        contacts = rows["contacts"][sel]
+        np.testing.assert_array_equal(made - broken, contacts[reading] - contacts[reading - 1])
+        assert np.all(np.isnan(rows["made"][sel][leg != READOUT]))
+    # the training part is an ordinary training run of the same packing
+    from jaxgran.build import build
+    from jaxgran.protocol import run_cycles
+
+    r = build(config)
+    _, _, alone = run_cycles(r.model, r.pair_fns, r.relaxation, config.protocol, r.system,
+                             r.state)
+    trained = (rows["member"] == 1) & (rows["leg"] != READOUT)
+    assert trained.sum() == alone["pressure"].size
+    np.testing.assert_allclose(rows["pressure"][trained], alone["pressure"], rtol=1e-5,
+                               atol=1e-9)
+    # the readout keeps its turning-point contacts: the trained member's two training
+    # turns and both members' contacts at P_2; and it reads back from its file
+    back = Results.load(out)
+    assert [[(c, l) for c, l, _ in keys] for keys in back.contact_keys] == [
+        [(0, READOUT)], [(0, COMPRESS), (0, DECOMPRESS), (1, READOUT)]]
+    assert back.header["readout"] == results.header["readout"]
+    np.testing.assert_array_equal(back.rows["made"], rows["made"])
+
+
+@pytest.mark.integration
+def test_small_readout_figures_and_table(small_readout, tmp_path):
+    from jaxgran.analysis.readout import format_readout, readout_summary
+    from jaxgran.plots import plot
+
+    _, results, _ = small_readout
+    summary = readout_summary(results, n_boot=0)
+    assert [g["n"] for g in summary["groups"]] == [0, 1]
+    text = format_readout(summary)
+    lines = text.splitlines()
+    assert lines[2].split()[:2] == ["0", "1"] and lines[3].split()[:2] == ["1", "1"]
+    figures = plot(results, tmp_path)
+    assert set(figures) == {"readout_rates", "readout_memory"}
+    assert "zero_pressure_memory" in figures.skipped  # no member trained twice
+    assert (tmp_path / "readout_rates.png").stat().st_size > 10_000
+
+
+def test_readout_config_errors_name_the_key():
+    from jaxgran.config import Config
+    from jaxgran.errors import ConfigError
+
+    for table, key in (({"after_cycles": [1, -1]}, "after_cycles"),
+                       ({"after_cycles": [3, 3]}, "after_cycles"),
+                       ({"p_ratio": 1.0}, "p_ratio"), ({"step_ratio": 0.0}, "step_ratio"),
+                       ({"after_cycle": [1]}, "after_cycle")):
+        with pytest.raises(ConfigError, match=rf"\[readout\]\.{key}"):
+            Config.from_dict({"readout": table})
+    assert not Config().readout.enabled
+    assert Config.from_dict({"readout": {"after_cycles": [0, 2]}}).readout.enabled

@@ -123,7 +123,8 @@ def change_point(legs: list[dict], key: str, p1: float, *, window=(0.25, 1.9),
         offsets = [np.interp(window[0], leg["p_hat"] / p1, leg[key]) for leg in sample]
         y = y - np.concatenate([np.full(leg["p"].size, o) for leg, o in zip(sample, offsets)])
         c, w, coef = _hinge_fit(x[keep], y[keep], centres, widths)
-        ratio = (_rate(sample, key, p1, 1.5 * p1) / _rate(sample, key, 0.5 * p1, p1))
+        below = _rate(sample, key, 0.5 * p1, p1)
+        ratio = _rate(sample, key, p1, 1.5 * p1) / below if below > 0 else np.nan
         return c, w, coef[1], coef[1] + coef[2], ratio
 
     c, w, below, above, ratio = estimate(legs)
@@ -182,3 +183,34 @@ def readout_summary(results, *, n_boot: int = 100) -> dict:
                                       np.flatnonzero(member_n == longest), p1)
         out["zero_pressure"] = {k: np.asarray(v).tolist() for k, v in memory.items()}
     return out
+
+
+def format_readout(summary: dict) -> str:
+    """The table of :func:`readout_summary` as text (pressures in units of P_1)."""
+    lines = [f"memory readout: P_1 = {summary['p1']:g}, readout to P_2 = "
+             f"{summary['p_readout']:g}; P* and width in units of P_1, ratio = rate in "
+             f"[1, 1.5] P_1 / rate in [0.5, 1] P_1 (errors: bootstrap over members)",
+             f"{'n':>3} {'members':>7}  {'P*(slip)':>14} {'width':>12} {'ratio(slip)':>13}"
+             f"  {'P*(contacts)':>14} {'ratio(contacts)':>15}  {'P*(phi)':>14}"]
+    for g in summary["groups"]:
+        s, c, f = g["slip"], g["changes"], g["phi"]
+        lines.append(f"{g['n']:>3} {g['members']:>7}  {_pm(s['p_star'], s['p_star_err']):>14} "
+                     f"{_pm(s['width'], s['width_err']):>12} "
+                     f"{_pm(s['ratio'], s['ratio_err']):>13}  "
+                     f"{_pm(c['p_star'], c['p_star_err']):>14} "
+                     f"{_pm(c['ratio'], c['ratio_err']):>15}  "
+                     f"{_pm(f['p_star'], f['p_star_err']):>14}")
+    zero = summary.get("zero_pressure")
+    if zero:
+        lines.append(f"zero-pressure memory (members trained {zero['n'][-1]} cycles): "
+                     "fraction of contacts at P_1 changed since the previous cycle, and "
+                     "Delta Phi(P_1):")
+        for n, c, ce, d, de in zip(zero["n"], zero["network_change"],
+                                   zero["network_change_sem"], zero["delta_phi"],
+                                   zero["delta_phi_sem"]):
+            lines.append(f"  cycle {n:>3}: {_pm(c, ce, '.4f')}  {_pm(d, de, '.2e')}")
+    return "\n".join(lines)
+
+
+def _pm(value, err, fmt=".3f") -> str:
+    return f"{value:{fmt}}" + ("" if not np.isfinite(err) else f" ± {err:.2g}")

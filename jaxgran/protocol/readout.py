@@ -30,10 +30,12 @@ READOUT = 2  # the rows' leg code of the readout compression
 @pytree_dataclass
 class ReadoutParams:
     """Fields: ``training`` (:class:`TrainingParams`, whose ``n_cycles`` is this member's
-    n, possibly 0) and ``p_readout`` () the pressure the readout leg ends at."""
+    n, possibly 0), ``p_readout`` () the pressure the readout leg ends at, and
+    ``step_ratio`` () the readout's step over the training's."""
 
     training: TrainingParams
     p_readout: jnp.ndarray
+    step_ratio: jnp.ndarray
 
 
 @pytree_dataclass
@@ -58,20 +60,20 @@ class MemoryReadout:
         return self.training.pressure
 
     @staticmethod
-    def params(training: TrainingParams, n_train, p_readout) -> ReadoutParams:
+    def params(training: TrainingParams, n_train, p_readout, step_ratio=1.0) -> ReadoutParams:
         """Stacked params: the training's, with per-member ``n_train`` cycles (B,)."""
         size = training.p_max.shape[0]
-        n = jnp.broadcast_to(jnp.asarray(n_train, jnp.int32), (size,))
-        return ReadoutParams(training=replace(training, n_cycles=n),
-                             p_readout=jnp.broadcast_to(jnp.asarray(
-                                 p_readout, training.p_max.dtype), (size,)))
+        leaf = lambda x, kind=training.p_max.dtype: jnp.broadcast_to(  # noqa: E731
+            jnp.asarray(x, kind), (size,))
+        return ReadoutParams(training=replace(training, n_cycles=leaf(n_train, jnp.int32)),
+                             p_readout=leaf(p_readout), step_ratio=leaf(step_ratio))
 
     @staticmethod
     def leg_params(params: ReadoutParams) -> TrainingParams:
         """The training's params that make its compression leg the readout leg."""
         t, ratio = params.training, params.p_readout / params.training.p_max
         return replace(t, p_max=params.p_readout, p_zero=t.p_zero / ratio,
-                       loose_ceiling=t.loose_ceiling / ratio)
+                       loose_ceiling=t.loose_ceiling / ratio, full=t.full * params.step_ratio)
 
     def init(self, params: ReadoutParams, first_cycle):
         pstate, displacement = self.training.init(params.training, first_cycle)
@@ -90,16 +92,19 @@ class MemoryReadout:
         train, train_state = self.training.next_move(params.training, pstate.training, obs)
         leg, leg_state = self.training.next_move(self.leg_params(params), pstate.training, obs)
         reading = pstate.reading
-        # The training's last move (stop) is already a full compression step from the
-        # unloaded state (or from the relaxed start, n = 0): the readout's first step.
+        # The training's last move (stop) is a compression step from the unloaded state
+        # (or from the relaxed start, n = 0): the readout's first step, at its own size.
         switch = ~reading & train.stop & (train.error == NO_ERROR)
         finished = reading & leg.landed & (leg.error == NO_ERROR)
+        full = params.training.full * params.step_ratio
         move = select(reading, leg, train)
         move = replace(move, leg=jnp.where(reading, READOUT, move.leg),
                        turn=jnp.where(reading, leg.accept, train.turn | switch),
+                       displacement=jnp.where(switch, full, move.displacement),
                        stop=finished)
-        new = ReadoutState(training=select(reading, leg_state, train_state),
-                           reading=reading | switch, done=finished)
+        clock = select(reading, leg_state, train_state)
+        clock = replace(clock, step_size=jnp.where(switch, full, clock.step_size))
+        new = ReadoutState(training=clock, reading=reading | switch, done=finished)
         return move, new
 
     def error(self, code: int, member: int, params, pstate, obs) -> Exception:
