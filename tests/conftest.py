@@ -1,14 +1,31 @@
-"""Test set-up: float64 available (tests pick their dtype explicitly), shared scenes."""
+"""Test set-up: float64 available (tests pick their dtype explicitly), shared scenes, the
+persistent compilation cache, and one tiny trained run shared by the whole session.
+
+Tiers: ``python -m pytest -m "not integration"`` is the everyday fast tier; tests marked
+``integration`` (LAMMPS, sharding, dt scans, long relaxations, finite-difference gradient
+checks, the docs examples and notebooks) run as well under plain ``python -m pytest``."""
+
+import dataclasses
+import os
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# Compiled programs are kept on disk between runs (most of the suite's time is XLA
+# compilation). The folder is git-ignored; JAX_COMPILATION_CACHE_DIR chooses another and
+# JAX_ENABLE_COMPILATION_CACHE=false turns the cache off. Subprocesses (the CLI tests, the
+# docs examples and notebooks) inherit the folder through the environment.
+CACHE_DIR = Path(__file__).resolve().parents[1] / ".jax_cache"
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE_DIR))
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 import jax.numpy as jnp  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.config import Config  # noqa: E402
 
 DTYPES = [jnp.float32, jnp.float64]
 # Relative tolerance per dtype for quantities that should agree to round-off.
@@ -56,3 +73,30 @@ def make_scene(n=60, *, phi=0.86, seed=0, dtype=jnp.float64, model=None, params=
     pos = jnp.asarray(position, dtype)
     state = jg.initial_state(model, system, pos, pair_fns.allocate(pos, radius=radius))
     return model, pair_fns, system, state
+
+
+# The session's tiny training run: 2 members of 40 disks, 2 cycles to P_max = 10.
+TINY_RUN = Config.from_dict({
+    "run": {"name": "tiny", "members": 2, "seed": 3},
+    "packing": {"n": 40, "phi": 0.76},
+    "protocol": {"p_max": 10.0, "strain_step": 3e-3, "n_cycles": 2},
+    "output": {"figures": False},
+})
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainedRun:
+    """A finished run: its output folder (treat as read-only), config and Results."""
+    folder: Path
+    config: Config
+    results: object
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory) -> TrainedRun:
+    """:data:`TINY_RUN` trained once per session; tests that only read a finished run share
+    it instead of training their own."""
+    from jaxgran.runner import run
+
+    folder = tmp_path_factory.mktemp("trained_run")
+    return TrainedRun(folder, TINY_RUN, run(TINY_RUN, folder, progress=False))
