@@ -96,7 +96,7 @@ def run_one(config, packings, saved=None, first_cycle: int = 0, initial_length=N
     from jaxgran.protocol.ensemble import prepare_ensemble, restore_state
 
     model, params = jgbuild.build_model(config)
-    protocol = jgbuild.build_protocol(config.replace(protocol={"n_cycles": first_cycle + 1}))
+    protocol = config.replace(protocol={"n_cycles": first_cycle + 1}).protocol
     relaxation, _ = jgbuild.build_relaxation(config, model, params, packings)
     dtype = jnp.float64 if config.run.precision == "float64" else jnp.float32
     if perturb:
@@ -207,7 +207,7 @@ def measure(args) -> dict:
         from jaxgran.protocol.ensemble import prepare_ensemble, state_arrays
 
         model, params = jgbuild.build_model(cfg)
-        protocol = jgbuild.build_protocol(cfg.replace(protocol={"n_cycles": args.train}))
+        protocol = cfg.replace(protocol={"n_cycles": args.train}).protocol
         relaxation, _ = jgbuild.build_relaxation(cfg, model, params, packings)
         pair_fns, system, state = prepare_ensemble(model, params, packings)
         system, state, _ = run_cycles(model, pair_fns, relaxation, protocol, system, state,

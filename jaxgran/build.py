@@ -20,6 +20,7 @@ from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, rando
 from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
 from jaxgran.protocol.ensemble import prepare_ensemble, stack
+from jaxgran.protocol.perturbation import AcousticPerturbation
 from jaxgran.protocol.training import LoadingProtocol
 from jaxgran.relax import DampedConfig, FireConfig, Tolerance
 
@@ -81,7 +82,7 @@ def build(config: Config, packings: list | None = None, *,
                                                member_params=member_params)
     loading = config.protocol
     lengths = np.stack([np.asarray(p.hi - p.lo, float) for p in packings])
-    protocol, protocol_params = build_training(loading, lengths, dtype_of(config))
+    protocol, protocol_params = build_protocol(config, lengths, relaxation)
     return Run(config=config, packings=packings, model=model, params=params,
                relaxation=relaxation, bound=bound, loading=loading, protocol=protocol,
                protocol_params=protocol_params, pair_fns=pair_fns, system=system,
@@ -126,9 +127,19 @@ def stiffest_params(member_params: list):
     return jax.tree_util.tree_map(lambda *leaves: jnp.max(jnp.stack(leaves)), *member_params)
 
 
-def build_protocol(config: Config) -> LoadingProtocol:
-    """The loading: the ``[protocol]`` section itself."""
-    return config.protocol
+def build_protocol(config: Config, lengths, relaxation):
+    """``(protocol, params)`` on the seam (:mod:`jaxgran.protocol.seam`) for members whose
+    starting box ``lengths`` are (B, 2): the cyclic training of ``[protocol]``, wrapped in
+    the acoustic perturbation when ``[perturbation].from_cycle`` is set (kicks on the MD
+    time step of the relaxation, ``relaxation``)."""
+    dtype = dtype_of(config)
+    protocol, params = build_training(config.protocol, lengths, dtype)
+    if config.perturbation.enabled:
+        dt = relaxation.dt_max if isinstance(relaxation, FireConfig) else relaxation.dt
+        params = AcousticPerturbation.params(config.perturbation, params,
+                                             p_max=config.protocol.p_max, dt=dt, dtype=dtype)
+        protocol = AcousticPerturbation(protocol, rotation=config.perturbation.rotation)
+    return protocol, params
 
 
 def build_relaxation(config: Config, model, params, packings):

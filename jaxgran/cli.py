@@ -60,6 +60,10 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument("--json", action="store_true", help="machine-readable output")
     analyze.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
     analyze.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples")
+    analyze.add_argument("--a-inf-from", metavar="RUN|VALUE",
+                         help="a perturbed run's folder (its A_n from [perturbation]."
+                         "from_cycle on) or a number: also fit A_n - A_inf = B n^-theta "
+                         "with this A_inf held")
     analyze.add_argument("--csv", nargs="?", const="-", metavar="FILE",
                          help="write the per-cycle table (means and s.e.m.) as CSV to FILE, "
                          "or to stdout without FILE; no fits")
@@ -191,7 +195,16 @@ def _analyze(args) -> int:
                 write_csv(cycle_summary(results), file)
             print(f"wrote {args.csv}", file=sys.stderr)
         return 0
-    analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap)
+    a_inf = None
+    if args.a_inf_from is not None:
+        from jaxgran.analysis.asymptote import a_inf_of
+        from jaxgran.errors import InputError
+
+        try:
+            a_inf = a_inf_of(args.a_inf_from)
+        except ValueError as err:
+            raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
+    analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap, a_inf=a_inf)
     if args.json:
         print(json.dumps(analysis, indent=1, allow_nan=True))
     else:

@@ -245,7 +245,7 @@ def test_replay_reproduces_a_recorded_training_cycle():
         run={"members": 2, "seed": 4}, packing={"n": 40, "phi": 0.7}, protocol={"n_cycles": 1})
     packings = jgbuild.build_packings(cfg)
     model, params = jgbuild.build_model(cfg)
-    protocol = jgbuild.build_protocol(cfg)
+    protocol = cfg.protocol
     relaxation, _ = jgbuild.build_relaxation(cfg, model, params, packings)
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     _, _, rows = run_cycles(model, pair_fns, relaxation, protocol, system, state,

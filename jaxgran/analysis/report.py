@@ -88,13 +88,19 @@ def write_csv(cycles: dict, file) -> None:
         writer.writerow(["nan" if v is None else repr(v) for v in values])
 
 
-def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0) -> dict:
+def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
+            a_inf: dict | None = None) -> dict:
     """Per-cycle table (ensemble mean, s.e.m.) and fits of a :class:`Results`.
+
+    Args:
+      a_inf: a measured A_∞ (:func:`jaxgran.analysis.asymptote.a_inf_of`: ``a_inf``,
+        ``sem``, ``source``): then ``fits["area_fixed"]`` is A_n − A_∞ = B n^−θ with it held.
 
     Returns:
       A JSON-ready dict: ``run`` (name, members, N, μ, P_max, cycles, relaxations not
       converged), ``cycles`` (``n`` and ``<field>_mean`` / ``<field>_sem`` lists) and
-      ``fits`` (``area``: A_∞ + B n^−θ, ``compaction``: a n^−b, each with exponent ± error).
+      ``fits`` (``area``: A_∞ + B n^−θ, ``compaction``: a n^−b, each with exponent ± error;
+      ``area_fixed`` with ``a_inf``).
     """
     table, h = results.table, results.header
     per = cycle_summary(results)
@@ -107,6 +113,14 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0) -> dic
                                 n_min=n_min) if usable - 1 >= 3 else None
     fits = dict(area=_fit_dict(area, 4 + n_min - 1, cycles),
                 compaction=_fit_dict(compaction, 4 + n_min - 1, cycles))
+    if a_inf is not None:
+        from jaxgran.analysis.asymptote import fit_with_a_inf
+
+        fixed, shifted = (fit_with_a_inf(table["area"], a_inf["a_inf"], a_inf["sem"],
+                                         n_min=n_min, n_boot=n_boot, seed=seed)
+                          if usable >= 3 else (None, {}))
+        fits["area_fixed"] = dict(_fit_dict(fixed, 3 + n_min - 1, cycles), a_inf=a_inf,
+                                  **shifted)
     config = h.get("config", {})
     run = dict(name=config.get("run", {}).get("name"), members=h.get("members"), n=h.get("n"),
                mu=config.get("contact", {}).get("mu"),
@@ -196,6 +210,15 @@ def format_report(analysis: dict) -> str:
     for key, label, symbol in (("area", "A_n = A_inf + B n^-theta", "theta"),
                                ("compaction", "X_n = a n^-b", "b")):
         lines += _fit_lines(key, label, symbol, fits[key])
+    if "area_fixed" in fits:
+        f = fits["area_fixed"]
+        a = f["a_inf"]
+        lines += _fit_lines("area_fixed", f"A_n - A_inf = B n^-theta with A_inf = "
+                            f"{a['a_inf']:.4g} +- {a['sem']:.2g} measured ({a['source']})",
+                            "theta", f)
+        if f.get("ok") and a["sem"] > 0:
+            lines.append(f"  theta at A_inf -+ its sem: {_num(f.get('theta_low'), '.4f')} .. "
+                         f"{_num(f.get('theta_high'), '.4f')}")
     if r.get("n_min", 1) <= 1 and any(f.get("ok") for f in fits.values()):
         lines += ["note: the fits start at cycle 1, which holds the compaction of the loose "
                   "random start (a transient, not the trained response): it can pull A_inf "

@@ -21,7 +21,7 @@ from jaxgran.protocol.training import COMPRESS, DECOMPRESS, CyclicTraining, Load
 ROW_KEYS = ("member", "cycle", "leg", "phi", "pressure", "stress", "pair_stress",
             "wall_force", "contacts", "wall_contacts", "sliding", "normal_energy",
             "tangential_energy", "slip", "contact_damping", "global_damping", "iterations",
-            "status", "landed", "displacement")
+            "status", "landed", "displacement", "moved_energy", "kick_energy")
 
 
 class Recorder:

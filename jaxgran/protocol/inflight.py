@@ -10,7 +10,11 @@ iteration is one force evaluation per member:
   iteration its protocol judges the state, the driver writes its row (and its turning
   point) into the member's own buffer, undoes a rejected step, and takes the next move;
 * a member with a move pending carries it out (``protocol.apply``) and evaluates the
-  moved configuration: the first evaluation of its next relaxation.
+  moved configuration: the first evaluation of its next relaxation;
+* with a protocol that perturbs (``protocol.shake_steps``, e.g. the acoustic perturbation
+  of :mod:`jaxgran.protocol.perturbation`), a moved member first runs that many
+  velocity-Verlet MD steps (contact damping only), each followed by the protocol's random
+  ``kick``, whose energy it books, and then relaxes.
 
 No member waits for another: the only batch-wide decisions are the pair-list rebuild
 (taken once for the batch, which changes nothing a member computes: slots are sorted by
@@ -32,15 +36,15 @@ import jax.numpy as jnp
 
 from jaxgran._dataclass import pytree_dataclass, replace, select
 from jaxgran.forces import compute_forces
-from jaxgran.integrate import evaluate
+from jaxgran.integrate import drift, evaluate, kick
 from jaxgran.protocol.seam import NO_ERROR, Observation
 from jaxgran.relax import relax_result
 from jaxgran.state import State, System
 from jaxgran.stress import observed_pressure, packing_fraction
 from jaxgran import status as st
 
-MOVE, RELAX, FINISH, IDLE = 0, 1, 2, 3
-PHASES = ("move", "relax", "finish", "idle")
+MOVE, RELAX, FINISH, IDLE, SHAKE = 0, 1, 2, 3, 4
+PHASES = ("move", "relax", "finish", "idle", "shake")
 
 
 @pytree_dataclass
@@ -51,8 +55,11 @@ class Row:
     (the protocol's definition), ``stress`` (2, 2) (all contacts), ``pair_stress`` (2, 2)
     (disk–disk contacts), ``wall_force`` (4, 2), ``contacts, wall_contacts, sliding``,
     ``normal_energy, tangential_energy``, the cumulative dissipation ``slip,
-    contact_damping, global_damping``, the relaxation's ``iterations`` and ``status``, and
-    the step's inward wall ``displacement`` (0 on step 0).
+    contact_damping, global_damping``, the relaxation's ``iterations`` and ``status``, the
+    step's inward wall ``displacement`` (0 on step 0), ``moved_energy``: the elastic energy
+    of the moved configuration before it was perturbed or relaxed (the move's work on the
+    packing is this minus the previous row's elastic energy), and ``kick_energy``: the
+    cumulative energy a perturbing protocol's kicks injected (0 without).
     """
 
     cycle: jnp.ndarray
@@ -74,6 +81,8 @@ class Row:
     iterations: jnp.ndarray
     status: jnp.ndarray
     displacement: jnp.ndarray
+    moved_energy: jnp.ndarray
+    kick_energy: jnp.ndarray
 
 
 @pytree_dataclass
@@ -98,7 +107,7 @@ class Member:
       loop: the relaxation's loop state (``loop.state`` is the current configuration).
       base_system, base_state: the last accepted relaxed configuration (a rejected step
         returns here).
-      phase: () MOVE, RELAX, FINISH or IDLE.
+      phase: () MOVE, SHAKE, RELAX, FINISH or IDLE.
       displacement: () the current (or pending) step's move.
       pstate: the protocol's state.
       error: () the protocol's error code (0: none).
@@ -107,6 +116,12 @@ class Member:
       turns, turn_count: (T, ...) turning-point buffer of this chunk and its fill.
       evaluations, idle_evaluations: () force evaluations so far, and those spent idle.
       relaxations: () relaxations finished so far.
+      shake_left: () MD steps of kicks left before the relaxation (SHAKE phase).
+      kicks: () kicks drawn so far (the counter of the protocol's random stream).
+      kick_energy, base_kick_energy: () cumulative energy the kicks injected, now and at
+        the last accepted configuration (an undone step takes its kicks' energy back, as
+        its dissipation).
+      moved_energy: () elastic energy of the last moved configuration.
     """
 
     system: System
@@ -125,6 +140,11 @@ class Member:
     evaluations: jnp.ndarray
     idle_evaluations: jnp.ndarray
     relaxations: jnp.ndarray
+    shake_left: jnp.ndarray
+    kicks: jnp.ndarray
+    kick_energy: jnp.ndarray
+    base_kick_energy: jnp.ndarray
+    moved_energy: jnp.ndarray
 
 
 @pytree_dataclass
@@ -150,7 +170,7 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
     row = _row(system, relax_result(system, state, forces, loop.status, loop.iteration,
                                     relaxer.config.tolerance), obs, pstate_cycle_leg=(
         jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)), landed=jnp.zeros((), bool),
-        displacement=zero)
+        displacement=zero, moved_energy=zero, kick_energy=zero)
     turn = _turn(state, system, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
     buffer = lambda x, size: jnp.zeros((size,) + x.shape, x.dtype)  # noqa: E731
     return Member(system=system, loop=loop, base_system=system, base_state=state,
@@ -165,7 +185,10 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
                                         else jnp.int32),
                   idle_evaluations=jnp.zeros((), jnp.int64 if jax.config.jax_enable_x64
                                              else jnp.int32),
-                  relaxations=jnp.zeros((), jnp.int32))
+                  relaxations=jnp.zeros((), jnp.int32),
+                  shake_left=jnp.zeros((), jnp.int32), kicks=jnp.zeros((), jnp.int32),
+                  kick_energy=zero, base_kick_energy=zero,
+                  moved_energy=forces.normal_energy + forces.tangential_energy)
 
 
 def _observe(protocol, system, forces, status, iterations) -> Observation:
@@ -174,7 +197,8 @@ def _observe(protocol, system, forces, status, iterations) -> Observation:
                        status=status, iterations=iterations)
 
 
-def _row(system, result, obs, *, pstate_cycle_leg, landed, displacement) -> Row:
+def _row(system, result, obs, *, pstate_cycle_leg, landed, displacement, moved_energy,
+         kick_energy) -> Row:
     f, d = result.forces, result.state.dissipation
     cycle, leg = pstate_cycle_leg
     return Row(cycle=cycle.astype(jnp.int32), leg=leg.astype(jnp.int32), landed=landed,
@@ -186,7 +210,8 @@ def _row(system, result, obs, *, pstate_cycle_leg, landed, displacement) -> Row:
                tangential_energy=f.tangential_energy, slip=d.slip,
                contact_damping=d.contact_damping, global_damping=d.global_damping,
                iterations=result.iterations.astype(jnp.int32),
-               status=result.status.astype(jnp.int32), displacement=displacement)
+               status=result.status.astype(jnp.int32), displacement=displacement,
+               moved_energy=moved_energy, kick_energy=kick_energy)
 
 
 def _turn(state, system, cycle, leg) -> Turn:
@@ -216,7 +241,10 @@ def _finish_one(relaxer, protocol, params, m: Member, forces, finishing) -> Memb
     record = ok & move.record & ~failed
     turn = record & move.turn
     row = _row(m.system, result, obs, pstate_cycle_leg=(move.cycle, move.leg),
-               landed=move.landed, displacement=m.displacement)
+               landed=move.landed, displacement=m.displacement,
+               moved_energy=m.moved_energy, kick_energy=m.kick_energy)
+    kick_energy = jnp.where(ok, jnp.where(accept, m.kick_energy, m.base_kick_energy),
+                            m.kick_energy)
     base_state = select(accept, state, m.base_state)
     base_system = select(accept, m.system, m.base_system)
     return replace(
@@ -233,7 +261,9 @@ def _finish_one(relaxer, protocol, params, m: Member, forces, finishing) -> Memb
         turns=_write(m.turns, m.turn_count, _turn(state, m.system, move.cycle, move.leg),
                      turn),
         turn_count=m.turn_count + turn,
-        relaxations=m.relaxations + ok)
+        relaxations=m.relaxations + ok,
+        kick_energy=kick_energy, base_kick_energy=jnp.where(ok, kick_energy,
+                                                            m.base_kick_energy))
 
 
 def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
@@ -252,6 +282,15 @@ def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
     velocity = select(relaxing, relax_move.move_velocity, state.velocity)
     omega = select(relaxing, relax_move.move_angular_velocity, state.angular_velocity)
     dt = jnp.where(relaxing, relax_move.dt, jnp.zeros_like(relax_move.dt))
+    perturbs = getattr(protocol, "shake_steps", None) is not None
+    if perturbs:  # a static choice: protocols that do not perturb compile none of this
+        shaking = m.phase == SHAKE
+        shake_dt = jax.vmap(protocol.shake_dt)(params).astype(dt.dtype)
+        drifted = jax.vmap(lambda sy, s, h: drift(model, sy, s, h))(m.system, state, shake_dt)
+        position = select(shaking, drifted[0], position)
+        velocity = select(shaking, drifted[1], velocity)
+        omega = select(shaking, drifted[2], omega)
+        dt = jnp.where(shaking, shake_dt, dt)
     pairs = pair_fns.update_batch(position, state.pairs, friction=model.friction)
     forces = jax.vmap(lambda sy, x, v, w, p, h, t: compute_forces(
         model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t))(
@@ -269,10 +308,44 @@ def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
     phase = jnp.where(relaxing & (landed.status != st.RUNNING), FINISH, jnp.where(
         moving, jnp.where(started.status == st.RUNNING, RELAX, FINISH), m.phase))
     m = replace(m, system=system, loop=loop, phase=phase.astype(jnp.int32),
-                evaluations=m.evaluations + 1, idle_evaluations=m.idle_evaluations + idle)
+                evaluations=m.evaluations + 1, idle_evaluations=m.idle_evaluations + idle,
+                moved_energy=jnp.where(moving, forces.normal_energy + forces.tangential_energy,
+                                       m.moved_energy))
+    if perturbs:
+        steps = jax.vmap(protocol.shake_steps)(params, m.pstate)
+        m = replace(m, phase=jnp.where(moving & (steps > 0), SHAKE, m.phase).astype(jnp.int32),
+                    shake_left=jnp.where(moving, steps, m.shake_left).astype(jnp.int32))
+        m = jax.lax.cond(jnp.any(shaking), lambda mm: _shake(
+            model, relaxer, protocol, params, mm, state, pairs, drifted, shake_dt, forces,
+            shaking), lambda mm: mm, m)
     finish = jax.vmap(lambda p, mm, f, k: _finish_one(relaxer, protocol, p, mm, f, k))
     return jax.lax.cond(jnp.any(finishing), lambda mm: finish(params, mm, forces, finishing),
                         lambda mm: mm, m)
+
+
+def _shake(model, relaxer, protocol, params, m: Member, state, pairs, drifted, dt, forces,
+           shaking) -> Member:
+    """The shaking members' MD step: the second half kick with ``forces`` (contact damping
+    only), then the protocol's random kick; after the last one, the relaxation starts."""
+    def one(sy, s, p, d, h, f, pr, count, left, loop):
+        new = kick(model, sy, s, p, d, h, 0.0, f)
+        velocity, omega, energy = protocol.kick(pr, count, sy.particles, new.velocity,
+                                                new.angular_velocity)
+        new = replace(new, velocity=velocity, angular_velocity=omega)
+        started = relaxer.start(sy, new, f)
+        loop = jax.tree_util.tree_map(lambda a, b: jnp.where(left <= 1, a, b), started,
+                                      replace(loop, state=new))
+        phase = jnp.where(left <= 1, jnp.where(started.status == st.RUNNING, RELAX, FINISH),
+                          SHAKE)
+        return loop, phase, energy
+
+    loop, phase, energy = jax.vmap(one)(m.system, state, pairs, drifted, dt, forces, params,
+                                        m.kicks, m.shake_left, m.loop)
+    return replace(m, loop=select(shaking, loop, m.loop),
+                   phase=jnp.where(shaking, phase, m.phase).astype(jnp.int32),
+                   shake_left=jnp.where(shaking, m.shake_left - 1, m.shake_left),
+                   kicks=m.kicks + shaking,
+                   kick_energy=m.kick_energy + jnp.where(shaking, energy, 0.0))
 
 
 def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,

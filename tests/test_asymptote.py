@@ -1,0 +1,82 @@
+"""A_∞ measured from a perturbed run, and A_n − A_∞ = B n^−θ fitted with it held
+(host-side analysis on synthetic tables with known answers)."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf
+from jaxgran.analysis.report import analyze, format_report
+from jaxgran.config import Config
+from jaxgran.results import Results
+
+from synthetic import synthetic_results
+
+
+def _results(area, from_cycle):
+    config = Config().replace(run={"name": "perturbed"},
+                              perturbation={"from_cycle": from_cycle})
+    header = dict(config=config.to_dict(), members=area.shape[0], n=64,
+                  cycles_done=area.shape[1])
+    return Results(header=header, rows={}, table={"area": area},
+                   contact_keys=[[] for _ in range(area.shape[0])])
+
+
+def test_a_flat_perturbed_run_gives_its_mean_and_no_slope():
+    rng = np.random.default_rng(1)
+    area = 0.01 * (1 + 0.1 * rng.normal(size=(8, 12)))
+    area[:, :2] = 0.05  # two regular cycles first: not part of A_inf
+    m = measured_a_inf(_results(area, from_cycle=3))
+    assert m["cycles"] == list(range(3, 13)) and m["members"] == 8
+    assert abs(m["a_inf"] - 0.01) < 3 * m["sem"] and 0 < m["sem"] < 1e-3
+    assert abs(m["slope"]) < 3 * m["slope_err"]
+    # a trained (decaying) run is not flat: its slope is significant
+    n = np.arange(1, 13)
+    decaying = 0.01 + 0.05 / n + 1e-4 * rng.normal(size=(8, 12))
+    m = measured_a_inf(_results(decaying, from_cycle=3))
+    assert m["slope"] < 0 and abs(m["slope"]) > 5 * m["slope_err"]
+
+
+def test_no_perturbed_cycles_is_refused():
+    with pytest.raises(ValueError, match="from_cycle"):
+        measured_a_inf(_results(np.ones((2, 5)), from_cycle=0))
+
+
+def test_theta_is_recovered_with_the_measured_a_inf_held():
+    rng = np.random.default_rng(2)
+    n = np.arange(1, 41)
+    a_inf, b, theta = 0.012, 0.095, 1.03
+    area = (a_inf + b * n**-theta) * rng.lognormal(0.0, 0.03, (10, 40))
+    boot, shifted = fit_with_a_inf(area, a_inf, 5e-4, n_boot=50)
+    assert boot.fit.offset == 0.0
+    assert boot.fit.exponent == pytest.approx(theta, abs=3 * boot.exponent_std + 0.02)
+    assert boot.fit.amplitude == pytest.approx(b, rel=0.1)
+    # a larger A_inf leaves less to decay: the fitted law steepens
+    assert shifted["theta_low"] < boot.fit.exponent < shifted["theta_high"]
+
+
+def test_the_report_prints_the_fixed_fit():
+    res = synthetic_results(cycles=8, members=3)
+    analysis = analyze(res, n_boot=20, a_inf=dict(a_inf=1e-5, sem=1e-6, source="given"))
+    fixed = analysis["fits"]["area_fixed"]
+    assert fixed["ok"] and fixed["offset"] == 0.0 and fixed["a_inf"]["a_inf"] == 1e-5
+    text = format_report(analysis)
+    assert "A_n - A_inf = B n^-theta with A_inf = 1e-05" in text
+
+
+def test_cli_a_inf_from(tmp_path):
+    res = synthetic_results(cycles=6, members=2)
+    res.save(tmp_path / "run")
+    cmd = [sys.executable, "-m", "jaxgran", "analyze", str(tmp_path / "run"), "--bootstrap",
+           "10"]
+    ok = subprocess.run(cmd + ["--a-inf-from", "1e-5"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert "with A_inf = 1e-05" in ok.stdout
+    # a run with no perturbed cycles: one line naming it, exit code 2, no traceback
+    bad = subprocess.run(cmd + ["--a-inf-from", str(tmp_path / "run")], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert "--a-inf-from" in bad.stderr and "from_cycle" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
