@@ -28,7 +28,7 @@ import numpy as np
 from jaxgran import status as st
 from jaxgran.build import build_model, build_packings
 from jaxgran.checks import input_digest
-from jaxgran.errors import UserError
+from jaxgran.errors import ConfigError, UserError
 from jaxgran.results import Results
 from jaxgran.sweep.spec import Group, Sweep
 
@@ -47,7 +47,6 @@ def run_sweep(sweep: Sweep, out, *, progress: bool = True, stream=None) -> list[
     Returns:
       The points' folders, in grid order.
     """
-    from jaxgran.errors import ConfigError
     from jaxgran.runner import check_inputs
 
     out = pathlib.Path(out)
@@ -88,12 +87,47 @@ def run_group(sweep: Sweep, group: Group, out: pathlib.Path, *, progress: bool =
     packings = [pk for p in group.points for pk in build_packings(p.config)]
     member_params = [build_model(p.config)[1] for p in group.points
                      for _ in range(p.config.members)]
+    check_member_params(group, folder, member_params, sweep.source)
     try:
         run(group.merged_config(sweep.name), folder, progress=progress, stream=stream,
             packings=packings, member_params=member_params)
+    except UserError as err:  # name the point, not the merged ensemble's member
+        raise type(err)(in_point_terms(str(err), group, sweep.source)) from None
     finally:  # also on an interrupt: the points show what the checkpoint holds
         if (folder / "results.npz").exists():
             split_ensemble(Results.load(folder), group, out, folder)
+
+
+def check_member_params(group: Group, folder: pathlib.Path, member_params: list,
+                        source: str) -> None:
+    """Refuse to resume an ensemble whose members ran with other contact constants."""
+    if not (folder / "results.npz").exists():
+        return
+    recorded = Results.load(folder).header.get("member_params")
+    now = [{k: float(v) for k, v in vars(p).items()} for p in member_params]
+    for point, (a, b) in zip(group.points, group.slices):
+        if recorded is not None and recorded[a:b] == now[a:b]:
+            continue
+        before = recorded[a] if recorded and len(recorded) > a else {}
+        changed = ", ".join(f"[contact].{k} {before.get(k)!r} -> {v!r}"
+                            for k, v in now[a].items() if before.get(k) != v)
+        raise ConfigError(f"{source}: point {point.name}: {folder} holds its members' run "
+                          f"with other contact constants ({changed or 'other members'}); to "
+                          f"start afresh choose another --out folder or delete {folder}")
+
+
+def in_point_terms(message: str, group: Group, source: str) -> str:
+    """A runner error about member k of a merged ensemble, told of the point that owns it
+    (``member 5 (seed 1) ...`` -> ``point mu=0.3: member 1 (seed 1) ...``)."""
+    found = re.match(r"member (\d+)( \(seed (\d+)\))?", message)
+    if found is None:
+        return f"{source}: points {', '.join(p.name for p in group.points)}: {message}"
+    k = int(found.group(1))
+    for point, (a, b) in zip(group.points, group.slices):
+        if a <= k < b:
+            seed = f" (seed {point.config.run.seed + k - a})" if found.group(2) else ""
+            return f"{source}: point {point.name}: member {k - a}{seed}{message[found.end():]}"
+    return f"{source}: {message}"
 
 
 def split_ensemble(merged: Results, group: Group, out: pathlib.Path, folder) -> None:

@@ -25,7 +25,6 @@ import json
 import pathlib
 import tomllib
 
-from jaxgran.checks import input_digest
 from jaxgran.config import Config
 from jaxgran.contact import ContactParams
 from jaxgran.errors import ConfigError, UserError, suggest
@@ -52,8 +51,11 @@ class Group:
 
     Attributes:
       points: the points, in grid order; point ``i`` owns members ``slices[i]``.
-      key: sha256 (12 hex digits) of the points' configurations (every key but those a
-        resume may change, :data:`jaxgran.checks.RESUMABLE`): the ensemble's folder name.
+      key: sha256 (12 hex digits) of the sweep's name and the points' names and member
+        counts: the ensemble's folder name. A resume checks the rest (the runner the
+        first point's configuration, :func:`jaxgran.sweep.execute.run_group` every
+        member's contact constants), so a configuration key added to jaxgran later, with
+        its default, does not orphan a sweep's checkpoint.
     """
 
     points: tuple
@@ -80,11 +82,10 @@ class Group:
 
 @dataclasses.dataclass(frozen=True)
 class Sweep:
-    """A parsed sweep file: its name, source, grid keys and points (validated)."""
+    """A parsed sweep file: its name, source and points (validated, in grid order)."""
 
     name: str
     source: str
-    keys: tuple
     points: tuple
 
     def groups(self) -> list[Group]:
@@ -93,8 +94,8 @@ class Sweep:
         found: dict[str, list[Point]] = {}
         for p in self.points:
             found.setdefault(_shape_key(p.config), []).append(p)
-        return [Group(points=tuple(ps), key=_digest([input_digest(p.config)["config_sha256"]
-                                                      for p in ps]))
+        return [Group(points=tuple(ps), key=_digest(
+            [self.name] + [f"{p.name} x {p.config.members}" for p in ps]))
                 for ps in found.values()]
 
 
@@ -133,7 +134,7 @@ def load_sweep(path) -> Sweep:
     base = _base(path, head.get("base"), _table(path, data, "base"))
     grid = _grid(path, _table(path, data, "grid"), base)
     points = expand_grid(path, name, base, grid)
-    return Sweep(name=name, source=str(path), keys=tuple(grid), points=tuple(points))
+    return Sweep(name=name, source=str(path), points=tuple(points))
 
 
 def expand_grid(path, name: str, base: dict, grid: dict) -> list[Point]:
