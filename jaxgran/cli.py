@@ -75,6 +75,12 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--n-min", type=int, default=1, help="first cycle used in the fits")
     plot.add_argument("--member", type=int, default=0, metavar="K",
                       help="the member whose loops Fig. 3 and Fig. 8 show (default 0)")
+    plot.add_argument("--a-inf-from", type=pathlib.Path, metavar="RUN",
+                      help="a perturbed run: also draw fig_memory.png, the regular A_n - "
+                      "A_inf against RUN's A_inf (the seed's experimental figure)")
+    plot.add_argument("--destroyed", type=pathlib.Path, metavar="RUN",
+                      help="with --a-inf-from: add RUN, a run perturbed from a later cycle "
+                      "on (memory destroyed mid-training), to fig_memory.png")
     sub.add_parser("config", help="print every configuration key with its default")
     sweep = sub.add_parser("sweep", help="run a grid of configurations and compare them",
                            description="Run every point of SWEEP.toml's grid (docs/sweeps.md) "
@@ -222,10 +228,23 @@ def _plot(args) -> int:
         print(f"jaxgran plot: error: --member {args.member}: the run has {results.members} "
               f"members (0 .. {results.members - 1})", file=sys.stderr)
         return 2
-    figures = plot(results, args.to or args.folder / "figures",
-                   analyze(results, n_min=args.n_min), member=args.member)
+    folder = args.to or args.folder / "figures"
+    figures = plot(results, folder, analyze(results, n_min=args.n_min), member=args.member)
     for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
         print(line)
+    if args.a_inf_from is not None:
+        from jaxgran.errors import InputError
+        from jaxgran.plots import NothingToPlot
+        from jaxgran.plots_perturbation import plot_memory
+
+        destroyed = None if args.destroyed is None else Results.load(args.destroyed)
+        try:
+            fig = plot_memory(results, Results.load(args.a_inf_from), destroyed,
+                              n_min=args.n_min)
+        except (ValueError, NothingToPlot) as err:
+            raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
+        fig.savefig(folder / "fig_memory.png", dpi=130)
+        print(f"wrote {folder / 'fig_memory.png'}")
     return 0
 
 

@@ -222,7 +222,7 @@ def plot_loops(results, *, member: int = 0) -> Figure:
     return fig
 
 
-def _integer_n_axis(ax, n):
+def integer_n_axis(ax, n):
     """Log x axis over the cycles ``n`` with plain integer labels (1, 2, 5, 10, ...),
     never the "2x10^0" of matplotlib's minor log labels."""
     ax.set_xscale("log")
@@ -275,7 +275,7 @@ def _pm(fit) -> str:
 
 
 def _finish_n_plot(ax, fig, results, n, what, hidden=0):
-    _integer_n_axis(ax, n)
+    integer_n_axis(ax, n)
     note = f", {hidden} values <= 0 not shown" if hidden else ""
     ax.set_title(f"{_title(results)}\n{what}{note}", fontsize=9)
     if ax.get_legend_handles_labels()[0]:

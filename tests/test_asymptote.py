@@ -80,3 +80,22 @@ def test_cli_a_inf_from(tmp_path):
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert "--a-inf-from" in bad.stderr and "from_cycle" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_the_memory_figure_draws_all_three_curves():
+    from jaxgran.plots_perturbation import plot_memory
+
+    rng = np.random.default_rng(3)
+    n = np.arange(1, 21)
+    regular = _results((0.01 + 0.05 * n**-1.0) * rng.lognormal(0, 0.03, (4, 20)), 0)
+    perturbed = _results(0.01 * rng.lognormal(0, 0.03, (4, 8)), 1)
+    destroyed_area = np.concatenate([(0.01 + 0.05 * n[:10]**-1.0)[None].repeat(4, 0),
+                                     0.01 * rng.lognormal(0, 0.03, (4, 10))], 1)
+    destroyed = _results(destroyed_area, 11)
+    fig = plot_memory(regular, perturbed, destroyed)
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "log" and ax.get_xscale() == "log"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any("perturbed from cycle 11" in t for t in labels)
+    theta = [t for t in labels if t.startswith("fit")][0]
+    assert abs(float(theta.split("= ")[1].split(" ")[0]) - 1.0) < 0.15
