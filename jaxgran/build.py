@@ -21,6 +21,7 @@ from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
 from jaxgran.protocol.ensemble import prepare_ensemble, stack
 from jaxgran.protocol.perturbation import AcousticPerturbation
+from jaxgran.protocol.readout import MemoryReadout, readout_members
 from jaxgran.protocol.training import LoadingProtocol
 from jaxgran.relax import DampedConfig, FireConfig, Tolerance
 
@@ -95,10 +96,13 @@ def build_packings(config: Config) -> list[Packing]:
     if pk.files:
         from jaxgran.io.configuration import load_packing
 
-        return [load_packing(f) for f in pk.files]
-    return [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect, seed=config.run.seed + k,
-                           radius=packing_radii(config))
-            for k in range(config.run.members)]
+        packings = [load_packing(f) for f in pk.files]
+    else:
+        packings = [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect,
+                                   seed=config.run.seed + k, radius=packing_radii(config))
+                    for k in range(config.run.members)]
+    # a readout run: one member per packing and n, member k * len(after_cycles) + j
+    return readout_members(config.readout, packings) if config.readout.enabled else packings
 
 
 def packing_radii(config: Config) -> np.ndarray:
@@ -131,7 +135,8 @@ def build_protocol(config: Config, lengths, relaxation):
     """``(protocol, params)`` on the seam (:mod:`jaxgran.protocol.seam`) for members whose
     starting box ``lengths`` are (B, 2): the cyclic training of ``[protocol]``, wrapped in
     the acoustic perturbation when ``[perturbation].from_cycle`` is set (kicks on the MD
-    time step of the relaxation, ``relaxation``)."""
+    time step of the relaxation, ``relaxation``), or in the memory readout when
+    ``[readout].after_cycles`` is."""
     dtype = dtype_of(config)
     protocol, params = build_training(config.protocol, lengths, dtype)
     if config.perturbation.enabled:
@@ -139,6 +144,8 @@ def build_protocol(config: Config, lengths, relaxation):
         params = AcousticPerturbation.params(config.perturbation, params,
                                              p_max=config.protocol.p_max, dt=dt, dtype=dtype)
         protocol = AcousticPerturbation(protocol, rotation=config.perturbation.rotation)
+    if config.readout.enabled:  # members laid out by build_packings
+        protocol, params = MemoryReadout.build(config, protocol, params)
     return protocol, params
 
 

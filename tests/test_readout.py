@@ -239,7 +239,7 @@ def test_small_readout_run(small_readout):
     from jaxgran.build import build
     from jaxgran.protocol import run_cycles
 
-    r = build(config)
+    r = build(config.replace(readout={"after_cycles": []}))  # packing 0, trained alone
     _, _, alone = run_cycles(r.model, r.pair_fns, r.relaxation, config.protocol, r.system,
                              r.state)
     trained = (rows["member"] == 1) & (rows["leg"] != READOUT)
@@ -284,3 +284,22 @@ def test_readout_config_errors_name_the_key():
             Config.from_dict({"readout": table})
     assert not Config().readout.enabled
     assert Config.from_dict({"readout": {"after_cycles": [0, 2]}}).readout.enabled
+
+
+def test_build_lays_out_packings_times_n():
+    from jaxgran.build import build_packings, build_protocol
+    from jaxgran.config import Config
+    from jaxgran.errors import ConfigError
+
+    config = Config.from_dict({"run": {"members": 2}, "packing": {"n": 16},
+                               "readout": {"after_cycles": [0, 3, 1], "p_ratio": 1.5}})
+    packings = build_packings(config)
+    assert [p.seed for p in packings] == [0, 0, 0, 1, 1, 1]
+    lengths = np.stack([p.hi - p.lo for p in packings])
+    protocol, params = build_protocol(config, lengths, None)
+    assert isinstance(protocol, MemoryReadout)
+    assert params.training.n_cycles.tolist() == [0, 3, 1, 0, 3, 1]
+    np.testing.assert_allclose(params.p_readout, 1.5 * config.protocol.p_max)
+    both = config.replace(perturbation={"from_cycle": 1})
+    with pytest.raises(ConfigError, match=r"\[readout\] and \[perturbation\]"):
+        MemoryReadout.build(both, CyclicTraining(), params.training)

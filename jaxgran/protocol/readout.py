@@ -19,8 +19,10 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
 from jaxgran._dataclass import pytree_dataclass, replace, select
+from jaxgran.errors import ConfigError
 from jaxgran.protocol.seam import NO_ERROR, Observation, ProtocolMove
 from jaxgran.protocol.training import CyclicTraining, TrainingParams, TrainingState
 
@@ -75,6 +77,22 @@ class MemoryReadout:
         return replace(t, p_max=params.p_readout, p_zero=t.p_zero / ratio,
                        loose_ceiling=t.loose_ceiling / ratio, full=t.full * params.step_ratio)
 
+    @staticmethod
+    def build(config, training, params: TrainingParams):
+        """``(protocol, params)`` of ``config``'s ``[readout]`` around the cyclic
+        ``training`` and its ``params``, for the members of :func:`readout_members`."""
+        r = config.readout
+        if config.perturbation.enabled:
+            raise ConfigError("[readout] and [perturbation] are both on: a readout run has "
+                              "no perturbation; remove [perturbation].from_cycle or [readout]")
+        size = params.p_max.shape[0]
+        n = np.tile(np.asarray(r.after_cycles, np.int32), size // len(r.after_cycles))
+        if n.size != size:
+            raise ValueError(f"{size} members are not packings x {len(r.after_cycles)} "
+                             f"readout members: build them with readout_members")
+        return MemoryReadout(training), MemoryReadout.params(
+            params, n, r.p_ratio * config.protocol.p_max, r.step_ratio)
+
     def init(self, params: ReadoutParams, first_cycle):
         pstate, displacement = self.training.init(params.training, first_cycle)
         false = jnp.zeros((), bool)
@@ -113,4 +131,10 @@ class MemoryReadout:
         return self.training.error(code, member, training, pstate.training, obs)
 
 
-__all__ = ["MemoryReadout", "READOUT", "ReadoutParams", "ReadoutState"]
+def readout_members(section, packings: list) -> list:
+    """The members of a readout run: member ``k * len(after_cycles) + j`` is packing k,
+    to be trained for ``after_cycles[j]`` cycles (``section``: ``[readout]``)."""
+    return [p for p in packings for _ in section.after_cycles]
+
+
+__all__ = ["MemoryReadout", "READOUT", "ReadoutParams", "ReadoutState", "readout_members"]

@@ -1,9 +1,10 @@
 """``run_readout(config)``: a memory-readout run (issue 14, part 2) on the in-flight driver.
 
 Every packing of ``config`` is trained once per ``[readout].after_cycles`` entry n (n = 0:
-the untrained control) by :class:`~jaxgran.protocol.readout.MemoryReadout`: member
-``k * len(after_cycles) + j`` is packing k with n = ``after_cycles[j]``, so the members
-of one packing share its compaction history up to their own n. Each then takes the
+the untrained control) by :class:`~jaxgran.protocol.readout.MemoryReadout`, as
+:func:`jaxgran.build.build` lays the members out: member ``k * len(after_cycles) + j`` is
+packing k with n = ``after_cycles[j]``, so the members of one packing share its
+compaction history up to their own n. Each then takes the
 readout leg to ``p_ratio * [protocol].p_max``; ``[protocol].n_cycles`` is not used.
 
 At every readout step the host counts the contacts made and broken since the step before
@@ -22,13 +23,12 @@ import time
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran.build import build, build_packings
+from jaxgran.build import build
 from jaxgran.config import Config
 from jaxgran.engine import check_relax_config
-from jaxgran.errors import ConfigError
 from jaxgran.protocol.cycle import ROW_KEYS
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, start_members
-from jaxgran.protocol.readout import READOUT, MemoryReadout
+from jaxgran.protocol.readout import READOUT
 from jaxgran.results import FORMAT, UNITS, VERSION, Results
 
 
@@ -82,18 +82,12 @@ def run_readout(config: Config, out=None, *, progress: bool = True, stream=None,
       ``member_n`` and ``member_packing`` (per member), ``p1`` (= p_max), ``p_readout``.
     """
     t0, stream = time.time(), stream or sys.stderr
-    readout, p1 = config.readout, config.protocol.p_max
-    if config.perturbation.enabled:
-        raise ConfigError("[readout] and [perturbation] are both on: a readout run has no "
-                          "perturbation; remove [perturbation].from_cycle or [readout]")
-    after = list(readout.after_cycles)
-    packings = build_packings(config)
-    member_n = np.tile(np.asarray(after, np.int64), len(packings))
-    r = build(config, [p for p in packings for _ in after])
+    after, p1 = list(config.readout.after_cycles), config.protocol.p_max
+    r = build(config)  # its members: build_packings' (packing, n) layout, MemoryReadout
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
-    protocol = MemoryReadout(r.protocol)
-    params = MemoryReadout.params(r.protocol_params, member_n, readout.p_ratio * p1,
-                                  readout.step_ratio)
+    protocol, params = r.protocol, r.protocol_params
+    member_n = np.asarray(params.training.n_cycles, np.int64)
+    packings = r.packings[::len(after)]
     members = start_members(r.model, r.relaxation, protocol, params, r.system, r.state, 0)
     recorder = ReadoutRecorder(member_n)
     shown = dict(at=0.0)
@@ -117,7 +111,8 @@ def run_readout(config: Config, out=None, *, progress: bool = True, stream=None,
         seeds=[p.seed for p in packings], precision=config.run.precision,
         readout=dict(after_cycles=after, member_n=member_n.tolist(),
                      member_packing=np.repeat(np.arange(len(packings)), len(after)).tolist(),
-                     p1=p1, p_readout=readout.p_ratio * p1, step_ratio=readout.step_ratio),
+                     p1=p1, p_readout=float(params.p_readout[0]),
+                     step_ratio=config.readout.step_ratio),
         cycles_done=int(member_n.max()), complete=True,
         relaxations=int(rows["status"].size),
         not_converged=int(np.sum(rows["status"] != st.CONVERGED)),
