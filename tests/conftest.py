@@ -18,9 +18,14 @@ jax.config.update("jax_enable_x64", True)
 # compilation). The folder is git-ignored; JAX_COMPILATION_CACHE_DIR chooses another and
 # JAX_ENABLE_COMPILATION_CACHE=false turns the cache off. Subprocesses (the CLI tests, the
 # docs examples and notebooks) inherit the folder through the environment.
+# Every program is cached, not only those that took over a second to compile: the suite
+# compiles thousands of small ones, and loading one is far cheaper than compiling it.
 CACHE_DIR = Path(__file__).resolve().parents[1] / ".jax_cache"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE_DIR))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 import jax.numpy as jnp  # noqa: E402
 
@@ -89,7 +94,7 @@ class TrainedRun:
     """A finished run: its output folder (treat as read-only), config and Results."""
     folder: Path
     config: Config
-    results: object
+    results: object = dataclasses.field(repr=False)
 
 
 @pytest.fixture(scope="session")

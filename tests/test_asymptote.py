@@ -99,3 +99,13 @@ def test_the_memory_figure_draws_all_three_curves():
     assert any("perturbed from cycle 11" in t for t in labels)
     theta = [t for t in labels if t.startswith("fit")][0]
     assert abs(float(theta.split("= ")[1].split(" ")[0]) - 1.0) < 0.15
+
+
+def test_analyze_reports_a_perturbed_runs_own_a_inf():
+    rng = np.random.default_rng(4)
+    res = _results(0.01 * rng.lognormal(0, 0.05, (4, 6)), 1)
+    res.table.update(compaction=1e-3 / np.arange(1, 7) * rng.lognormal(0, 0.1, (4, 6)))
+    analysis = analyze(res, n_boot=10)
+    m = analysis["fits"]["a_inf_measured"]
+    assert m["cycles"] == [1, 2, 3, 4, 5, 6]
+    assert abs(m["a_inf"] - 0.01) < 4 * m["sem"]

@@ -39,6 +39,7 @@ def both_axes(tmp_path_factory):
     return x, y
 
 
+@pytest.mark.integration  # two training runs, ~50 s
 def test_training_along_y_is_training_the_transpose_along_x(both_axes):
     x, y = both_axes
     assert x.header["cycles_done"] == y.header["cycles_done"] == 1

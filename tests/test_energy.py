@@ -57,6 +57,7 @@ def _check_dt_squared(drifts):
         assert 3.0 < coarse / fine < 5.5, drifts
 
 
+@pytest.mark.integration  # dt-convergence scan
 def test_hertz_energy_conserved_through_collisions_error_dt_squared():
     model = jg.ContactModel(friction=False)
     params = jg.contact_params(k_n=1e4, k_t=0.0)
@@ -71,6 +72,7 @@ def test_hertz_energy_conserved_through_collisions_error_dt_squared():
     _check_dt_squared(drifts)
 
 
+@pytest.mark.integration  # dt-convergence scan
 def test_frictional_energy_conserved_with_rotation_error_dt_squared():
     # A linear tangential spring, mu so large that nothing slips, disks spinning: the SI's
     # midpoint lever arms make the tangential force do exactly F_t v_t work, so energy is
@@ -139,6 +141,7 @@ SLIP_CASES = {"r0.8": (0.2, 1.0, 0.8, 1e-2), "r1": (0.2, 1.0, 1.0, 1e-2),
               "mu0": (0.0, 1.0, 0.8, 4e-2), "strong-dashpot": (0.2, 100.0, 0.8, 5e-2)}
 
 
+@pytest.mark.integration  # dt-convergence scan
 @pytest.mark.parametrize("case", list(SLIP_CASES))
 def test_slip_bookkeeping_converges_at_first_order(case):
     # Coulomb slips are non-smooth: Verlet's work on the disks and the energy taken out of

@@ -65,6 +65,7 @@ def _pressure_of(model, system, relaxed_state, polish=0, **walls):
 
 # --- reverse mode at equilibrium (implicit) ---------------------------------------------
 
+@pytest.mark.integration  # finite-difference check
 def test_implicit_gradient_of_pressure_matches_re_relaxing(relaxed):
     """dP/d(wall position) and dP/dk by the adjoint against relaxing again at +-h."""
     model, pair_fns, config, system, state, result = relaxed
@@ -196,6 +197,7 @@ def sticking():
     return model, pair_fns, config, system, result.state
 
 
+@pytest.mark.integration  # finite-difference check
 def test_jvp_through_a_mini_cycle_matches_finite_differences(sticking):
     """jvp through six quasi-static steps (FIRE inside, histories carried): dP_k/dk_t and
     the loop area's derivative against central differences of the same path."""
@@ -232,7 +234,7 @@ def test_jvp_through_a_mini_cycle_matches_finite_differences(sticking):
     assert _rel(d_area, fd_area) < 1e-6
 
 
-@pytest.mark.slow  # a minute or more on 2 cores: run with -m slow
+@pytest.mark.integration  # a minute or more on 2 cores
 def test_replay_reproduces_a_recorded_training_cycle():
     """The recorded displacements replayed as one scan give the run's pressures again, and
     jvp through the whole cycle gives finite derivatives with their events counted."""
@@ -287,6 +289,7 @@ def test_path_events_counts_contacts_made_and_broken():
 
 # --- reverse mode through short dynamics -----------------------------------------------
 
+@pytest.mark.integration  # finite-difference check
 def test_grad_through_checkpointed_dynamics_matches_finite_differences(sticking):
     model, pair_fns, config, system, state = sticking
     dt = 0.2 * jg.critical_time_step(model, system.params, system.particles, 0.05)
@@ -312,7 +315,7 @@ def test_grad_through_checkpointed_dynamics_matches_finite_differences(sticking)
     assert _rel(g_v[3, 0], fd_v) < 1e-4  # a small-velocity derivative: FD round-off limits
 
 
-@pytest.mark.slow  # a minute or more on 2 cores: run with -m slow
+@pytest.mark.integration  # a minute or more on 2 cores
 def test_checkpointed_dynamics_memory_grows_as_the_square_root(sticking):
     model, pair_fns, config, system, state = sticking
     dt = 0.2 * jg.critical_time_step(model, system.params, system.particles, 0.05)
@@ -384,6 +387,7 @@ def test_gradients_finite_through_a_slip_and_an_opening_contact():
 
 # --- calibration ---------------------------------------------------------------------
 
+@pytest.mark.integration  # a calibration run, ~30 s
 def test_calibration_recovers_a_hidden_stiffness_from_a_csv_loop(sticking, tmp_path):
     """A loop made with a hidden k_n', written to CSV and read back: Adam on the jvp
     gradient recovers k_n' (a smooth, sticking path), and the CSV rebuilds the wall path."""
@@ -411,6 +415,7 @@ def test_calibration_recovers_a_hidden_stiffness_from_a_csv_loop(sticking, tmp_p
     assert result.values["k_t"] == pytest.approx(result.values["k_n"] * 2 / 7)
 
 
+@pytest.mark.integration  # replays a cycle twice, ~50 s
 def test_replay_that_overflows_its_pair_list_is_regrown_not_truncated():
     """No contact is dropped in a replay: a path that outgrows the list's capacity is rerun
     with more room and gives the pressures of a replay that had room from the start."""

@@ -143,6 +143,7 @@ def reference():
     return run_cycles(model, pair_fns, config, LOADING, system, state)[2]
 
 
+@pytest.mark.integration  # a chunked reference run, ~35 s
 def test_chunk_boundaries_change_nothing(reference):
     model, pair_fns, config, system, state = _setup([0, 1])
     rows = run_cycles(model, pair_fns, config, LOADING, system, state,
@@ -153,6 +154,7 @@ def test_chunk_boundaries_change_nothing(reference):
             np.testing.assert_array_equal(rows[key][b], reference[key][a], err_msg=key)
 
 
+@pytest.mark.integration  # an overflow replayed, ~60 s
 def test_overflow_is_reallocated_and_replayed_exactly():
     # lists allocated with no head-room at a loose start overflow as it is compressed
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
@@ -171,6 +173,7 @@ def test_overflow_is_reallocated_and_replayed_exactly():
                                        err_msg=key)
 
 
+@pytest.mark.integration  # a chunked reference run, ~35 s
 def test_members_idle_only_at_the_end(reference):
     model, pair_fns, config, system, state = _setup([0, 1])
     info = []
@@ -184,6 +187,7 @@ def test_members_idle_only_at_the_end(reference):
     assert np.sum(evaluations - idle) >= forces  # FIRE iterations + the step evaluations
 
 
+@pytest.mark.integration  # long damped-MD relaxations
 def test_damped_md_runs_on_the_same_driver():
     model, pair_fns, config, system, state = _setup([0, 1], method="damped")
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
@@ -197,6 +201,7 @@ def test_damped_md_runs_on_the_same_driver():
         assert p[rows["landed"][sel]][0] >= 10.0 and p[-1] <= 1e-3 * 10.0
 
 
+@pytest.mark.integration  # a member alone against the batch, ~90 s
 def test_member_equals_itself_alone_bit_for_bit():
     env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=AVX")
     out = subprocess.run([sys.executable, SCRIPT], env=env, capture_output=True, text=True,

@@ -14,7 +14,7 @@ lammps = pytest.importorskip("lammps")
 from jaxgran.io.lammps import run_granular  # noqa: E402
 from jaxgran.reference import LAMMPS_DT, LAMMPS_PARAMS, lammps_case, run_like_lammps  # noqa
 
-pytestmark = pytest.mark.lammps
+pytestmark = [pytest.mark.lammps, pytest.mark.integration]
 
 
 

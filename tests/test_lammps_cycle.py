@@ -17,7 +17,7 @@ pytest.importorskip("lammps")
 
 import jaxgran as jg  # noqa: E402
 
-pytestmark = pytest.mark.lammps
+pytestmark = [pytest.mark.lammps, pytest.mark.integration]
 
 _PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                      "benchmarks", "lammps_cycle.py")

@@ -92,6 +92,7 @@ def test_overflow_inside_relaxation_is_redone(packing):
     assert int(result.status) == jg.status.CONVERGED
 
 
+@pytest.mark.integration  # three scenes compiled twice, ~30 s
 def test_vmap_over_three_configurations_matches_python_loop():
     scenes = [make_scene(60, phi=0.87, seed=s) for s in range(3)]
     model, pair_fns = scenes[0][0], scenes[0][1]

@@ -78,6 +78,7 @@ def _anchored_fd(model, system, start, anchors, name, h):
     return (pressure(h) - pressure(-h)) / (2 * h)
 
 
+@pytest.mark.integration  # finite-difference check
 @pytest.mark.parametrize("name,relative_h", [("mu", 1e-6), ("k_t", 1e-6)])
 def test_tangent_matches_central_differences_of_the_anchored_map(sliding_path, name,
                                                                  relative_h):
@@ -148,7 +149,7 @@ def test_reset_ratio_below_one_holds_no_contact_sliding(sliding_path):
     assert np.all(np.isfinite(np.asarray(out.pressure)))
 
 
-@pytest.mark.slow  # about 45 s on 2 cores (its own compile): run with -m slow
+@pytest.mark.integration  # about 45 s on 2 cores (its own compile)
 def test_loop_tangents_of_a_run_are_the_tangent_of_its_loop(sliding_path):
     """``loop_tangents`` on a one-member run's rows gives the loop area's derivative that
     the per-step tangent implies, with the events and the sliding contacts reported."""

@@ -37,6 +37,7 @@ def test_fire_reaches_tolerance_on_jammed_packing(jammed_300):
     assert float(result.state.dissipation.slip) > 0  # friction was active on the way
 
 
+@pytest.mark.integration  # long damped-MD relaxation
 def test_damped_md_reaches_the_same_kind_of_equilibrium(jammed_300):
     model, pair_fns, system, state = jammed_300
     tol = jg.Tolerance(force_tolerance=1e-6, kinetic_tolerance=1e-12, max_steps=400_000)

@@ -49,6 +49,7 @@ def _run(model, fns, system, state, dt, check=True):
     return value, s, seen, grad
 
 
+@pytest.mark.integration  # a differentiated rollout twice, ~30 s
 def test_tight_list_is_sized_on_the_host_and_matches_an_ample_one(collision):
     model, system, dt, start = collision
     tight_fns, tight = start(1.0)

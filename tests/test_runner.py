@@ -13,18 +13,15 @@ from jaxgran.io.configuration import read_extxyz
 from jaxgran.results import Results
 from jaxgran.runner import run
 
-TINY = Config.from_dict({
-    "run": {"name": "tiny", "members": 2, "seed": 3},
-    "packing": {"n": 40, "phi": 0.76},
-    "protocol": {"p_max": 10.0, "strain_step": 3e-3, "n_cycles": 2},
-    "output": {"figures": False},
-})
+from conftest import TINY_RUN
+
+TINY = TINY_RUN  # 2 x 40 disks, 2 cycles to P_max = 10 (conftest)
 
 
 @pytest.fixture(scope="module")
-def straight(tmp_path_factory):
-    out = tmp_path_factory.mktemp("straight")
-    return out, run(TINY, out, progress=False)
+def straight(trained_run):
+    """The session's tiny run (trained once, shared with the docs examples)."""
+    return trained_run.folder, trained_run.results
 
 
 def test_results_file_is_self_describing(straight):

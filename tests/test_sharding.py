@@ -15,6 +15,8 @@ from jaxgran.neighbors import remap_history
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
+pytestmark = pytest.mark.integration  # a fresh 2-device interpreter and batch compiles
+
 SCRIPT = os.path.join(os.path.dirname(__file__), "scripts", "sharded_ensemble.py")
 
 

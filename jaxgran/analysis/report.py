@@ -121,6 +121,10 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
                           if usable >= 3 else (None, {}))
         fits["area_fixed"] = dict(_fit_dict(fixed, 3 + n_min - 1, cycles), a_inf=a_inf,
                                   **shifted)
+    from jaxgran.analysis.asymptote import measured_a_inf, perturbed_cycles
+
+    if perturbed_cycles(results).size >= 2:  # a perturbed run measures A_inf itself
+        fits["a_inf_measured"] = measured_a_inf(results)
     config = h.get("config", {})
     run = dict(name=config.get("run", {}).get("name"), members=h.get("members"), n=h.get("n"),
                mu=config.get("contact", {}).get("mu"),
@@ -210,6 +214,16 @@ def format_report(analysis: dict) -> str:
     for key, label, symbol in (("area", "A_n = A_inf + B n^-theta", "theta"),
                                ("compaction", "X_n = a n^-b", "b")):
         lines += _fit_lines(key, label, symbol, fits[key])
+    if "a_inf_measured" in fits:
+        m = fits["a_inf_measured"]
+        flat = (abs(m["slope"]) <= 2 * m["slope_err"]) if m["slope_err"] == m["slope_err"] \
+            else None
+        lines.append(f"A_inf measured (perturbed cycles {m['cycles'][0]}-{m['cycles'][-1]}, "
+                     f"{m['members']} members): {m['a_inf']:.4g} +- {m['sem']:.2g} (sem); "
+                     f"slope dA_n/dn = {_num(m['slope'], '.2g')} +- "
+                     f"{_num(m['slope_err'], '.2g')}"
+                     + ("" if flat is None else " (flat within 2 sigma)" if flat
+                        else " (NOT flat: memory not erased, or a transient)"))
     if "area_fixed" in fits:
         f = fits["area_fixed"]
         a = f["a_inf"]
