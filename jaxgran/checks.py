@@ -69,6 +69,7 @@ def preflight(config, packings=None) -> list[str]:
         lengths = box_lengths(radius, config.packing.phi, config.packing.aspect)[None]
     notes = [check_strain_step(config, lengths)]
     check_loading_overlap(config, radius)
+    check_float32_tolerance(config, lengths, radius)
     for path, packing in zip(config.packing.files, packings or ()):
         check_start_pressure(config, packing, path)
     return [note for note in notes if note]
@@ -112,6 +113,38 @@ def check_loading_overlap(config, radius) -> None:
             f"{config.contact.k_n:g} gives overlaps of about {delta:.3g} small diameters at "
             f"P_max, beyond {MAX_OVERLAP} where the Hertz law and the time step hold: lower "
             f"p_max or raise k_n (or set [relax].allow_large_overlaps = true)")
+
+
+def float32_force_floor(config, lengths, radius) -> float:
+    """The force balance, relative to the contact force, that float32 positions can reach.
+
+    Positions are absolute coordinates up to the box length L, resolved to about
+    ``eps * L`` (eps = 2**-23); a contact of overlap delta changes its force by
+    ``(3/2) eps L / delta`` of itself (Hertz; ``eps L / delta`` Hooke) across that
+    resolution. Taken at the typical overlap at P_max (:func:`loading_overlap`), where the
+    relative criterion is the strictest. Measured (32 disks, L ~ 8, overlaps up to 0.2):
+    FIRE reached 9e-6 and ran to max_steps at 1e-6, against an estimate of 1e-5 here.
+    """
+    eps = float(np.finfo(np.float32).eps)
+    length = float(np.max(np.asarray(lengths, float)))
+    delta = loading_overlap(config, radius)
+    return (1.5 if config.contact.normal == "hertz" else 1.0) * eps * length / delta
+
+
+def check_float32_tolerance(config, lengths, radius) -> None:
+    """Refuse float32 with a ``[relax].force_tolerance`` ten times below
+    :func:`float32_force_floor`: every loaded relaxation would run to ``max_steps``."""
+    if config.run.precision != "float32":
+        return
+    floor = float32_force_floor(config, lengths, radius)
+    tol = config.relax.force_tolerance
+    if tol < 0.1 * floor:
+        raise ConfigError(
+            f'[relax].force_tolerance = {tol:g} cannot be reached with [run].precision = '
+            f'"float32": float32 positions on this box (L = {np.max(lengths):.4g}) leave '
+            f"a force imbalance of about {floor:.1g} of the contact force at the overlaps "
+            f"of P_max, so every relaxation would run to max_steps; set precision = "
+            f'"float64" or force_tolerance >= {floor:.1g}')
 
 
 def watch_overlaps(config, header: dict, turns, packings) -> ConfigError | None:
@@ -168,6 +201,74 @@ def max_overlap(position, radius, lo, hi, keys) -> float:
     walls = np.concatenate([radius[:, None] - (position - np.asarray(lo, float)),
                             radius[:, None] - (np.asarray(hi, float) - position)], axis=1)
     return float(max(np.max(pairs, initial=0.0), np.max(walls, initial=0.0)))
+
+
+def pair_list_overlap(position, radius, lo, hi, idx) -> float:
+    """:func:`max_overlap` of one configuration over the pairs of its list ``idx`` (2, C)
+    (empty slots hold ``i = N``); NaN for a configuration that is not finite."""
+    position, radius = np.asarray(position, float), np.asarray(radius, float)
+    if not np.all(np.isfinite(position)):
+        return float("nan")
+    n = radius.size
+    i, j = np.asarray(idx)
+    valid = i < n
+    return max_overlap(position, radius, lo, hi, i[valid].astype(np.int64) * n + j[valid])
+
+
+def time_step_error(config, dt: float, bound_at, overlaps, where) -> ConfigError | None:
+    """Refuse a time step above the Verlet bound at the overlap a run has reached.
+
+    ``[relax].dt`` is a fraction of the bound at ``[relax].overlap``; a Hertz contact
+    stiffens as sqrt(overlap), so the same ``dt`` is unstable once the overlaps outgrow
+    ``[relax].overlap / [relax].dt**4`` (issue 15: damped MD sized for 1e-4 at dt = 1 went
+    NaN after 183 s and saved nothing). The host measures the overlaps; nothing that is
+    computed changes, so a run that passes is bit for bit the run without the check.
+
+    Args:
+      dt: the relaxation's (largest) time step.
+      bound_at: ``bound_at(overlap)``, the Verlet bound there
+        (:func:`jaxgran.engine.time_step_bound`).
+      overlaps: (B,) the largest overlap of each member now (NaN: not measured).
+      where: ``where(k)``, the message's subject for member ``k``, with its verb
+        (``"member 0 in cycle 2 reached"``).
+
+    Returns:
+      The error for the first member whose overlap makes ``dt`` exceed the bound, or None.
+    """
+    r = config.relax
+    for k, overlap in enumerate(np.asarray(overlaps, float)):
+        if not np.isfinite(overlap) or overlap <= r.overlap:
+            continue
+        bound = bound_at(float(overlap))
+        if dt > bound:
+            return ConfigError(
+                f"{where(k)} an overlap of {overlap:.3g} small diameters, where the "
+                f"time step {dt:.3g} exceeds the Verlet stability bound {bound:.3g} "
+                f"([relax].dt = {r.dt:g} of the bound at [relax].overlap = {r.overlap:g}): "
+                f"set [relax].overlap >= {_round_up(overlap)} or lower [relax].dt to at "
+                f"most {_round_down(r.dt * bound / dt)}")
+    return None
+
+
+def _round_up(value: float) -> str:
+    """``value`` rounded up to two significant digits, as text."""
+    digits = 1 - int(np.floor(np.log10(value)))
+    return f"{np.ceil(value * 10**digits) / 10**digits:g}"
+
+
+def _round_down(value: float) -> str:
+    """``value`` rounded down to two significant digits, as text."""
+    digits = 1 - int(np.floor(np.log10(value)))
+    return f"{np.floor(value * 10**digits) / 10**digits:g}"
+
+
+def non_finite_advice(config) -> str:
+    """What to change after a NaN in a run of ``config`` (the ``[relax]`` keys)."""
+    r = config.relax
+    return (f"a time step above the stability bound at the overlaps reached: lower "
+            f"[relax].dt (now {r.dt:g}) or raise [relax].overlap (now {r.overlap:g}, the "
+            f"overlap the time step is sized for); or a wall step that pushes disks into "
+            f"each other: lower [protocol].strain_step")
 
 
 def check_start_pressure(config, packing, path) -> None:

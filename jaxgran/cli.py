@@ -31,6 +31,11 @@ examples:
 An interrupted `jaxgran run` resumes from its last finished cycle when run again with the
 same configuration and --out folder. Every configuration key is documented in
 docs/config.md (and by `jaxgran config`).
+
+exit status: 0 done; 2 an input that cannot be used, or a run stopped by one of its checks
+(a NaN, a leg that never turns, a time step or an overlap beyond its bound): one line says
+what to change, and a run's finished cycles are saved first; 130 interrupted (saved, rerun
+to resume); 1 a bug (a traceback; --debug shows one for the errors above too).
 """
 
 

@@ -15,8 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran._dataclass import replace
+from jaxgran.checks import pair_list_overlap
 from jaxgran.contact import ContactModel
-from jaxgran.integrate import check_time_step, verlet_step
+from jaxgran.integrate import check_time_step, critical_time_step, verlet_step
 from jaxgran.neighbors import Capacity, PairList, PairListFns
 from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one
 from jaxgran.state import State, System
@@ -64,14 +65,29 @@ def check_relax_config(model, config, system: System, overlap: float) -> None:
 
     For a batch the bound is taken over its stiffest parameters and extreme disks.
     """
-    dt = config.dt_max if isinstance(config, FireConfig) else config.dt
-    _check_dt(model, system, dt, overlap)
+    _check_dt(model, system, relax_time_step(config), overlap)
+
+
+def relax_time_step(config) -> float:
+    """The largest time step of a relaxation config (FIRE's ``dt_max``, damped MD's ``dt``)."""
+    return config.dt_max if isinstance(config, FireConfig) else config.dt
+
+
+def time_step_bound(model, system: System, overlap: float) -> float:
+    """The Verlet bound at ``overlap`` of the stiffest parameters and extreme disks of
+    ``system`` (one configuration or a stacked batch), host side."""
+    return critical_time_step(model, *_stiffest(system), overlap)
 
 
 def _check_dt(model, system: System, dt: float, overlap: float) -> None:
+    check_time_step(dt, model, *_stiffest(system), overlap)
+
+
+def _stiffest(system: System):
+    """``(params, particles)``: the largest of every parameter, every disk flattened."""
     params = jax.tree_util.tree_map(lambda x: np.max(np.asarray(x)), system.params)
     particles = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1), system.particles)
-    check_time_step(dt, model, params, particles, overlap)
+    return params, particles
 
 
 def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, state: State,
@@ -101,7 +117,7 @@ def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, st
         regrow=lambda s, r: replace(s, pairs=regrow(pair_fns, s, r.state.pairs)),
         what="relax")
     codes = np.atleast_1d(np.asarray(result.status))
-    _raise_on_status(codes, result, config)
+    _raise_on_status(codes, result, config, model, system, state)
     if np.any(codes == st.MAX_STEPS):
         message = (f"{int(np.sum(codes == st.MAX_STEPS))} of {codes.size} relaxations did not "
                    f"converge: {st.ADVICE[st.MAX_STEPS]}")
@@ -111,16 +127,21 @@ def relax(model: ContactModel, pair_fns: PairListFns, config, system: System, st
     return result
 
 
-def _raise_on_status(codes, result, config):
+def _raise_on_status(codes, result, config, model, system, start):
     bad = np.flatnonzero(codes == st.NON_FINITE)
     if bad.size:
         k = int(bad[0])
         iterations = np.atleast_1d(np.asarray(result.iterations))[k]
-        overlap = np.atleast_1d(np.asarray(result.max_overlap))[k]
-        dt = config.dt_max if isinstance(config, FireConfig) else config.dt
+        one = (lambda a: np.asarray(a)[k]) if start.position.ndim == 3 else np.asarray
+        # the blown-up state's overlaps say nothing: those of the start do
+        overlap = pair_list_overlap(one(start.position), one(system.particles.radius),
+                                    one(system.walls.lo), one(system.walls.hi),
+                                    one(start.pairs.idx))
+        dt = relax_time_step(config)
         where = "force, position or velocity" + (f" in member {k}" if codes.size > 1 else "")
-        raise st.NonFiniteError(st.non_finite_message(where, int(iterations), float(overlap),
-                                                      dt))
+        raise st.NonFiniteError(st.non_finite_message(
+            where, int(iterations), overlap, dt,
+            bound=time_step_bound(model, jax.tree_util.tree_map(one, system), overlap)))
 
 
 def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> PairList:

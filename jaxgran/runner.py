@@ -26,14 +26,16 @@ from jaxgran import status as st
 from jaxgran._dataclass import replace
 from jaxgran.build import build, build_packings
 from jaxgran.checks import input_digest, preflight, resume_mismatch, start_above_error
-from jaxgran.checks import watch_overlaps
+from jaxgran.checks import non_finite_advice, time_step_error, watch_overlaps
 from jaxgran.config import Config
 from jaxgran.errors import ConfigError, InputError
-from jaxgran.engine import check_relax_config, stack_pair_lists
+from jaxgran.engine import check_relax_config, relax_time_step, stack_pair_lists
+from jaxgran.engine import time_step_bound
 from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.progress import Progress
 from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
-from jaxgran.protocol.cycle import Recorder, progress_info, warn_flags
+from jaxgran.protocol.cycle import Recorder, member_error, member_overlaps, progress_info
+from jaxgran.protocol.cycle import warn_flags
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
 from jaxgran.protocol.drive import start_members
 from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
@@ -87,6 +89,8 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
     r = build(config, packings, member_params=member_params)
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
+    bound_at = lambda overlap: time_step_bound(r.model, r.system, overlap)  # noqa: E731
+    header.pop("stopped", None)  # set when a run stops with an error; a resume goes on
     if member_params is not None:  # the contact constants [contact] does not say
         header["member_params"] = [{k: float(v) for k, v in vars(p).items()}
                                    for p in member_params]
@@ -97,6 +101,11 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         members = restore_members(r, previous.checkpoint, previous.header)
         rows_before, keys_before = previous.rows, previous.contact_keys
     else:
+        too_stiff = time_step_error(config, relax_time_step(r.relaxation), bound_at,
+                                    member_overlaps(r.state, r.system),
+                                    lambda k: f"the starting packing of member {k} has")
+        if too_stiff is not None:  # before any work: it would go NaN in its first steps
+            raise too_stiff
         members = start_members(r.model, r.relaxation, r.protocol, r.protocol_params,
                                 r.system, r.state, 0)
     params = r.protocol_params
@@ -170,7 +179,26 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
             for n in range(before + 1, done + 1):
                 shown.cycle_done(n, _summary(table, n - 1))
             saved["done"] = done
+        stop = stop_error(members_now, info)
+        if stop is not None:  # the finished cycles are saved; then say what to change
+            header["stopped"] = str(stop)
+            save(members_now, saved["done"])
+            saved_at = "" if out is None else (f" ({saved['done']} finished cycles are saved "
+                                               f"in {out / 'results.npz'})")
+            raise type(stop)(f"{stop}{saved_at}")
         shown.step(dict(info, step=int(np.sum(info["relaxations"]))))
+
+    def stop_error(members_now, info):
+        """A member's error (NaN, a stuck leg), or a time step above the Verlet bound at
+        the overlaps the members' current and last accepted states have reached."""
+        error = member_error(r.model, r.relaxation, r.protocol, params, members_now,
+                             advice=non_finite_advice(config))
+        if error is not None:
+            return error
+        reached = np.fmax(member_overlaps(members_now.loop.state, members_now.system),
+                          member_overlaps(members_now.base_state, members_now.base_system))
+        where = lambda k: f"member {k} in cycle {int(info['cycle'][k]) + 1} reached"  # noqa
+        return time_step_error(config, relax_time_step(r.relaxation), bound_at, reached, where)
 
     members = drive(r.model, r.pair_fns, r.relaxation, r.protocol, params, members,
                     on_chunk=on_chunk, chunk_iterations=chunk_iterations or CHUNK_ITERATIONS)

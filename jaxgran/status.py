@@ -6,6 +6,8 @@ results or an exception whose message says what to change (the diffrax habit).
 
 from __future__ import annotations
 
+from jaxgran.errors import UserError
+
 RUNNING = -1
 CONVERGED = 0
 MAX_STEPS = 1
@@ -33,18 +35,32 @@ class RelaxationError(RuntimeError):
     """A relaxation or run ended in a state that cannot be used."""
 
 
-class NonFiniteError(RelaxationError):
-    """A NaN or infinity appeared; the message names where and the likely cause."""
+class NonFiniteError(RelaxationError, UserError):
+    """A NaN or infinity appeared; the message names where, the likely cause and what to
+    change (a :class:`~jaxgran.errors.UserError`: the CLI prints it as one line)."""
+
+
+class StuckError(RelaxationError, UserError):
+    """A protocol leg took its whole step budget without reaching its turning point; the
+    message names the keys to change (the CLI prints it as one line)."""
 
 
 class NotConvergedError(RelaxationError):
     """A relaxation did not reach its tolerance and the caller asked to throw."""
 
 
-def non_finite_message(where: str, iteration: int, max_overlap: float, dt: float) -> str:
-    """Explain a NaN: which quantity, when, and what to change."""
-    return (f"non-finite {where} at iteration {iteration} (largest overlap before it: "
-            f"{max_overlap:.3g}, time step {dt:.3g}). Usual causes: a time step above the "
-            f"stability bound (lower dt or dt_max; see jaxgran.integrate.critical_time_step) "
-            f"or disks overlapping by more than their radius (check the initial "
-            f"configuration and the wall displacement per step)")
+def non_finite_message(where: str, iteration: int, max_overlap: float, dt: float, *,
+                       bound: float | None = None, advice: str | None = None) -> str:
+    """Explain a NaN: which quantity, when, the overlaps of the last finite state known
+    before it (the relaxation's start, or the last accepted state) and what to change.
+
+    ``bound``: the Verlet bound at ``max_overlap``, when known; ``advice`` replaces the
+    generic advice (the runner names the ``[relax]`` keys)."""
+    at = "" if bound is None else f", where the Verlet bound is {bound:.3g}"
+    advice = advice or ("a time step above the stability bound (lower dt or dt_max; see "
+                        "jaxgran.integrate.critical_time_step) or disks overlapping by more "
+                        "than their radius (check the initial configuration and the wall "
+                        "displacement per step)")
+    return (f"non-finite {where} at iteration {iteration} (the last finite state before "
+            f"it had overlaps up to {max_overlap:.3g}{at}; time step {dt:.3g}). Usual "
+            f"causes: {advice}")

@@ -11,12 +11,17 @@ from __future__ import annotations
 
 import warnings
 
+import jax
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran.engine import check_relax_config
+from jaxgran.checks import pair_list_overlap
+from jaxgran.engine import check_relax_config, relax_time_step, time_step_bound
+from jaxgran.errors import ConfigError
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, member_states, start_members
-from jaxgran.protocol.training import COMPRESS, DECOMPRESS, CyclicTraining, LoadingProtocol
+from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
+from jaxgran.protocol.training import COMPRESS, DECOMPRESS, STARTS_ABOVE_P_MAX, STUCK
+from jaxgran.protocol.training import CyclicTraining, LoadingProtocol
 
 ROW_KEYS = ("member", "cycle", "leg", "phi", "pressure", "stress", "pair_stress",
             "wall_force", "contacts", "wall_contacts", "sliding", "normal_energy",
@@ -93,7 +98,10 @@ def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state
       row is its starting packing relaxed in place (step 0).
 
     Raises:
-      ValueError: a starting packing is already at or above ``p_max``.
+      ConfigError: a starting packing is already at or above ``p_max`` (a ValueError).
+      StuckError: a leg took ``max_steps_per_leg`` steps without its turning point.
+      NonFiniteError: a relaxation went NaN (the message gives the overlap reached and
+        the time step's bound there).
     """
     check_relax_config(model, config, system, overlap)
     size = state.position.shape[0]
@@ -110,6 +118,9 @@ def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state
             on_chunk(m, record)
         if progress is not None:
             progress(progress_info(m, protocol.n_cycles))
+        error = member_error(model, config, training, params, m)
+        if error is not None:
+            raise error
 
     members = drive(model, pair_fns, config, training, params, members,
                     chunk_iterations=chunk_iterations, on_chunk=chunk_done)
@@ -117,6 +128,48 @@ def run_cycles(model, pair_fns, config, protocol: LoadingProtocol, system, state
     warn_flags(out, protocol)
     system, state = member_states(members)
     return system, state, out
+
+
+def member_overlaps(state, system) -> np.ndarray:
+    """(B,) the largest overlap of each stacked member's configuration ``state`` between
+    the walls of ``system`` (NaN where it is not finite), measured on the host."""
+    x, idx = np.asarray(state.position), np.asarray(state.pairs.idx)
+    lo, hi = np.asarray(system.walls.lo), np.asarray(system.walls.hi)
+    radius = np.asarray(system.particles.radius)
+    return np.array([pair_list_overlap(x[k], radius[k], lo[k], hi[k], idx[k])
+                     for k in range(x.shape[0])])
+
+
+def member_error(model, relax_config, protocol, params, members, *,
+                 advice: str | None = None) -> Exception | None:
+    """The error of the first member that stopped with an error code, as the project's
+    user-facing types (one line in the CLI), or None.
+
+    A start above ``p_max`` is a :class:`~jaxgran.errors.ConfigError`, a leg out of steps
+    a :class:`~jaxgran.status.StuckError` (both with the protocol's message, which names
+    the keys); a NaN a :class:`~jaxgran.status.NonFiniteError` that gives the overlap of
+    the member's last accepted state, the Verlet bound there and ``advice`` (what to
+    change; default: the library's). Other codes are left to the driver.
+    """
+    errors = np.asarray(members.error)
+    bad = np.flatnonzero(errors != NO_ERROR)
+    if not bad.size:
+        return None
+    k, code = int(bad[0]), int(errors[bad[0]])
+    pick = lambda tree: jax.tree_util.tree_map(lambda a: np.asarray(a)[k], tree)  # noqa: E731
+    pstate, last = pick(members.pstate), pick(members.last)
+    if code == NON_FINITE:
+        overlap = float(member_overlaps(members.base_state, members.base_system)[k])
+        bound = time_step_bound(model, pick(members.base_system), overlap)
+        where = (f"state of member {k} in cycle {int(pstate.cycle) + 1}, "
+                 f"{'compression' if int(pstate.leg) == COMPRESS else 'decompression'}")
+        return st.NonFiniteError(st.non_finite_message(
+            where, int(last.iterations), overlap, relax_time_step(relax_config), bound=bound,
+            advice=advice))
+    kind = {STARTS_ABOVE_P_MAX: ConfigError, STUCK: st.StuckError}.get(code)
+    if kind is None:
+        return None
+    return kind(str(protocol.error(code, k, pick(params), pstate, last)))
 
 
 def progress_info(members, n_cycles: int) -> dict:
