@@ -289,7 +289,8 @@ def test_collapse_draws_every_fitted_point_rescaled():
         for container in drawn:  # both points on 1/n after rescaling
             x, y = container.lines[0].get_data()
             np.testing.assert_allclose(y, 1.0 / np.asarray(x), rtol=1e-12)
-    assert "no fit to draw: nofit" in fig.get_suptitle()
+    assert "no A_n fit to draw: nofit" in fig.get_suptitle()
+    assert "no X_n fit to draw: nofit" in fig.get_suptitle()
 
 
 # --- end to end, and a member equals itself alone -------------------------------------------

@@ -12,28 +12,26 @@ from matplotlib.figure import Figure
 
 
 def plot_collapse(summary: dict) -> Figure:
-    """Two log-log panels, one curve per point that has the fits; points without them are
-    named in the title. Values <= 0 (after subtracting A_inf) cannot be drawn and are
+    """Two log-log panels, one curve per point that has the fit; points without it are
+    named in the title, panel by panel. Values <= 0 (after subtracting A_inf) cannot be drawn and are
     counted per point in the legend."""
     fig = Figure(figsize=(11, 4.6), layout="constrained")
     left, right = fig.subplots(1, 2)
     points = [p for p in summary["points"] if not p.get("missing")]
     colours = colormaps["viridis"](np.linspace(0.0, 0.9, max(len(points), 1)))
-    skipped, drawn_n = [], []
+    skipped, drawn_n = {"A_n": [], "X_n": []}, []
     for p, colour in zip(points, colours):
         c = p["curves"]
         n = np.asarray(c["n"], float)
-        drawn = False
-        if p.get("B") and p.get("A_inf") is not None and c["area"]:
-            y = (_arr(c["area"]) - p["A_inf"]) / p["B"]
-            drawn |= _draw(left, n, y, _arr(c["area_sem"]) / p["B"], colour,
-                           f"{p['point']} ($\\theta$ = {p['theta']:.2f})", drawn_n)
-        if p.get("a") and c["compaction"]:
-            drawn |= _draw(right, n, _arr(c["compaction"]) / p["a"],
-                           _arr(c["compaction_sem"]) / p["a"], colour,
-                           f"{p['point']} (b = {p['b']:.2f})", drawn_n)
-        if not drawn:
-            skipped.append(p["point"])
+        if not (p.get("B") and p.get("A_inf") is not None and c["area"] and _draw(
+                left, n, (_arr(c["area"]) - p["A_inf"]) / p["B"],
+                _arr(c["area_sem"]) / p["B"], colour,
+                f"{p['point']} ($\\theta$ = {p['theta']:.2f})", drawn_n)):
+            skipped["A_n"].append(p["point"])
+        if not (p.get("a") and c["compaction"] and _draw(
+                right, n, _arr(c["compaction"]) / p["a"], _arr(c["compaction_sem"]) / p["a"],
+                colour, f"{p['point']} (b = {p['b']:.2f})", drawn_n)):
+            skipped["X_n"].append(p["point"])
     if drawn_n:
         grid = np.geomspace(1, max(drawn_n), 50)
         for ax in (left, right):
@@ -50,8 +48,9 @@ def plot_collapse(summary: dict) -> Figure:
     sources = sorted({p["A_inf_source"].split(" (")[0] for p in points})
     fig.suptitle(f"sweep {summary['sweep']}: collapse, ensemble means $\\pm$ s.e.m.; "
                  f"A_inf {' / '.join(sources) or '-'}; fits from n = {summary['n_min']}; "
-                 f"reduced units" + (f"\nno fit to draw: {', '.join(skipped)}" if skipped
-                                     else ""), fontsize=9)
+                 f"reduced units" + "".join(f"\nno {what} fit to draw: {', '.join(names)}"
+                                            for what, names in skipped.items() if names),
+                 fontsize=9)
     return fig
 
 
