@@ -75,7 +75,10 @@ def run_group(sweep: Sweep, group: Group, out: pathlib.Path, *, progress: bool =
 
     if len(group.points) == 1:
         point = group.points[0]
-        run(point.config, out / point.name, progress=progress, stream=stream)
+        try:
+            run(point.config, out / point.name, progress=progress, stream=stream)
+        except UserError as err:
+            raise type(err)(f"{sweep.source}: point {point.name}: {err}") from None
         return
     folder = out / ENSEMBLES / group.key
     folder.mkdir(parents=True, exist_ok=True)
