@@ -7,8 +7,8 @@ raises :class:`~jaxgran.plots.NothingToPlot` when the results hold nothing it ca
   P / P_1, the slip-energy rate d(slip)/dP, the contact-change rate and the stiffness
   dP/dΦ, one curve per number n of training cycles (n = 0: the untrained control), with
   P_1 and the fitted memory pressures P* marked;
-* :func:`plot_readout_memory` (``readout_memory.png``): P* / P_1 and the rate ratio across
-  P_1 against n;
+* :func:`plot_readout_memory` (``readout_memory.png``): against n, P* / P_1, the rate
+  ratio across P_1 and the rates over the control's below and above P_1;
 * :func:`plot_zero_pressure_memory` (``zero_pressure_memory.png``): the fraction of the
   contacts at P_1 that changed since the previous cycle and |ΔΦ(P_1)| against the cycle.
 
@@ -84,27 +84,38 @@ def plot_readout_rates(results, summary: dict | None = None, *, bins: int = 24):
 
 
 def plot_readout_memory(results, summary: dict | None = None):
-    """P* / P_1 (slip and contact curves) and the rate ratio across P_1 against n."""
+    """Against n: P* / P_1 (the fitted kink), the rate ratio across P_1, and the rates over
+    the control's below and above P_1, of the slip-energy and contact-change curves."""
     _info(results)
     summary = summary or readout_summary(results)
     groups = summary["groups"]
     x = np.arange(len(groups))
-    fig = InlineFigure(figsize=(6, 6.5), layout="constrained")
-    top, bottom = fig.subplots(2, 1, sharex=True)
-    for shift, key, label in ((-0.08, "slip", "slip energy"), (0.08, "changes", "contacts")):
-        for ax, value in ((top, "p_star"), (bottom, "ratio")):
+    fig = InlineFigure(figsize=(6, 8.5), layout="constrained")
+    top, middle, bottom = fig.subplots(3, 1, sharex=True)
+    for shift, key, label, colour in ((-0.1, "slip", "slip energy", "tab:blue"),
+                                      (0.1, "changes", "contact changes", "tab:orange")):
+        for ax, value in ((top, "p_star"), (middle, "ratio")):
             ax.errorbar(x + shift, [g[key][value] for g in groups],
                         yerr=[g[key][f"{value}_err"] for g in groups], fmt="o", capsize=3,
-                        label=label)
-    top.axhline(1.0, color="0.6", lw=1.5, zorder=0)
-    bottom.axhline(1.0, color="0.6", lw=1.5, zorder=0)
+                        color=colour, label=label)
+        trained = [(i, g[key]["to_control"]) for i, g in enumerate(groups)
+                   if "to_control" in g[key]]
+        for k, (marker, where) in enumerate((("v", "below $P_1$"), ("^", "above $P_1$"))):
+            bottom.errorbar([i + shift + 0.05 * (2 * k - 1) for i, _ in trained],
+                            [q["mean"][k] for _, q in trained],
+                            yerr=[q["sem"][k] for _, q in trained], fmt=marker, capsize=3,
+                            color=colour, mfc="white" if k else colour,
+                            label=f"{label}, {where}")
+    for ax in (top, middle, bottom):
+        ax.axhline(1.0, color="0.6", lw=1.5, zorder=0)
     top.set_ylabel("$P^* / P_1$ (fitted kink)")
-    bottom.set_ylabel("rate in [1, 1.5] $P_1$ /\nrate in [0.5, 1] $P_1$")
-    bottom.set_yscale("log")
+    middle.set_ylabel("rate in [1, 1.5] $P_1$ /\nrate in [0.5, 1] $P_1$")
+    bottom.set_ylabel("rate / control's\n(same packing)")
     bottom.set_xticks(x, ["control" if g["n"] == 0 else str(g["n"]) for g in groups])
     bottom.set_xlabel("training cycles $n$ at $P_1$")
     top.legend(fontsize=8)
-    top.set_title("memory read back (errors: bootstrap over packings)", fontsize=9)
+    bottom.legend(fontsize=7, ncol=2)
+    top.set_title("memory read back (errors: bootstrap / s.e.m. over packings)", fontsize=9)
     return fig
 
 

@@ -265,7 +265,8 @@ def test_small_readout_figures_and_table(small_readout, tmp_path):
     assert [g["n"] for g in summary["groups"]] == [0, 1]
     text = format_readout(summary)
     lines = text.splitlines()
-    assert lines[2].split()[:2] == ["0", "1"] and lines[3].split()[:2] == ["1", "1"]
+    assert lines[3].split()[:2] == ["0", "1"] and lines[4].split()[:2] == ["1", "1"]
+    assert lines[3].split()[-2:] == ["-", "-"]  # the control against itself: nothing
     figures = plot(results, tmp_path)
     assert set(figures) == {"readout_rates", "readout_memory"}
     assert "zero_pressure_memory" in figures.skipped  # no member trained twice
@@ -303,3 +304,14 @@ def test_build_lays_out_packings_times_n():
     both = config.replace(perturbation={"from_cycle": 1})
     with pytest.raises(ConfigError, match=r"\[readout\] and \[perturbation\]"):
         MemoryReadout.build(both, CyclicTraining(), params.training)
+
+
+def test_rates_over_the_control_show_a_suppression_below_p1_only():
+    from jaxgran.analysis.readout import readout_legs, relative_to_control
+
+    control = readout_legs(synthetic_rows(5.0, below=0.1, seed=1), n_disks=256)
+    trained = readout_legs(synthetic_rows(1.0, below=0.04, above=0.1, seed=2), n_disks=256)
+    q = relative_to_control(trained, control, "slip", 1.0)
+    assert q["windows"] == [[0.5, 1.0], [1.0, 1.5]]
+    assert abs(q["mean"][0] - 0.4) < 0.1 and abs(q["mean"][1] - 1.0) < 0.2
+    assert all(0 < e < 0.1 for e in q["sem"])

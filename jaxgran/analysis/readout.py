@@ -18,8 +18,10 @@ elastic below it, plastic above. :func:`change_point` fits the kink as a smoothe
 c linear), to the ensemble of a given n pooled; the error of P* is the standard deviation
 over members resampled with replacement (bootstrap). Sharpness: ``ratio``, the mean rate
 in [P_1, 1.5 P_1] over that in [0.5 P_1, P_1] (model free; 1: no memory), and the fitted
-width ``w`` (in units of P_1). Pressures in reduced units: force per length, length =
-small-disk diameter.
+width ``w`` (in units of P_1). Against the untrained control of the same packing,
+:func:`relative_to_control` gives each rate over the control's below and above P_1: a
+memory suppresses it below P_1 only. Pressures in reduced units: force per length,
+length = small-disk diameter.
 """
 
 from __future__ import annotations
@@ -137,6 +139,19 @@ def change_point(legs: list[dict], key: str, p1: float, *, window=(0.25, 1.9),
                 ratio=float(ratio), ratio_err=float(err[4]), members=len(legs))
 
 
+def relative_to_control(legs: list[dict], control: list[dict], key: str, p1: float,
+                        windows=((0.5, 1.0), (1.0, 1.5))) -> dict:
+    """The rate of ``key`` of trained legs over the control's of the same packing (legs
+    and control paired in order), in each window of P̂ / P_1: a memory of P_1 suppresses
+    it below P_1 (< 1) and not above (-> 1). Mean and s.e.m. over the packings."""
+    q = np.array([[_rate([a], key, lo * p1, hi * p1) / _rate([b], key, lo * p1, hi * p1)
+                   for lo, hi in windows] for a, b in zip(legs, control)])
+    sem = (np.std(q, axis=0, ddof=1) / np.sqrt(q.shape[0]) if q.shape[0] > 1
+           else np.full(len(windows), np.nan))
+    return dict(windows=[list(w) for w in windows], mean=q.mean(axis=0).tolist(),
+                sem=sem.tolist())
+
+
 def zero_pressure_memory(rows: dict, contact_keys: list, members, p_max: float) -> dict:
     """The seed's perfect memory at zero pressure, from ordinary training: after each
     decompression to ~0 the recompressed packing returns to Φ(P_max) and to the contacts
@@ -164,18 +179,23 @@ def zero_pressure_memory(rows: dict, contact_keys: list, members, p_max: float) 
 
 def readout_summary(results, *, n_boot: int = 100) -> dict:
     """Per trained n of a readout run's :class:`~jaxgran.results.Results` (0: the
-    control): the change points of the slip, contact-change and Φ curves; and the
-    zero-pressure memory of the members trained longest (if they had >= 2 cycles).
-    JSON-ready (numpy arrays as lists)."""
+    control): the change points of the slip, contact-change and Φ curves, the slip and
+    contact-change rates over the control's (``to_control``, :func:`relative_to_control`),
+    and the zero-pressure memory of the members trained longest (if they had >= 2
+    cycles). JSON-ready (numpy arrays as lists)."""
     rows, header = results.rows, results.header
     info = header["readout"]
     member_n, p1, disks = np.asarray(info["member_n"]), float(info["p1"]), int(header["n"])
     out = {"p1": p1, "p_readout": float(info["p_readout"]), "groups": []}
+    control = (readout_legs(rows, np.flatnonzero(member_n == 0), n_disks=disks)
+               if np.any(member_n == 0) else None)
     for n in sorted(set(member_n.tolist())):
         legs = readout_legs(rows, np.flatnonzero(member_n == n), n_disks=disks)
         group = {"n": int(n), "members": len(legs)}
         for key in CURVES:
             group[key] = change_point(legs, key, p1, n_boot=n_boot)
+            if control is not None and n > 0 and key != "phi":
+                group[key]["to_control"] = relative_to_control(legs, control, key, p1)
         out["groups"].append(group)
     longest = int(member_n.max())
     if longest >= 2:
@@ -188,18 +208,24 @@ def readout_summary(results, *, n_boot: int = 100) -> dict:
 def format_readout(summary: dict) -> str:
     """The table of :func:`readout_summary` as text (pressures in units of P_1)."""
     lines = [f"memory readout: P_1 = {summary['p1']:g}, readout to P_2 = "
-             f"{summary['p_readout']:g}; P* and width in units of P_1, ratio = rate in "
-             f"[1, 1.5] P_1 / rate in [0.5, 1] P_1 (errors: bootstrap over members)",
-             f"{'n':>3} {'members':>7}  {'P*(slip)':>14} {'width':>12} {'ratio(slip)':>13}"
-             f"  {'P*(contacts)':>14} {'ratio(contacts)':>15}  {'P*(phi)':>14}"]
+             f"{summary['p_readout']:g}; P* (fitted kink) and width in units of P_1; ratio ="
+             f" rate in [1, 1.5] P_1 / rate in [0.5, 1] P_1; /control: the rate over the "
+             f"control's (same packing) in [0.5, 1] P_1 and in [1, 1.5] P_1; errors: "
+             f"bootstrap over packings (P*, width, ratio), s.e.m. over packings (/control)",
+             f"{'':>11}{'slip energy':-^60}  {'contact changes':-^60}",
+             f"{'n':>3} {'members':>7}" + 2 * (f"  {'P*':>12} {'width':>12} {'ratio':>12} "
+                                               f"{'/control <P1':>12} {'>P1':>8}")]
     for g in summary["groups"]:
-        s, c, f = g["slip"], g["changes"], g["phi"]
-        lines.append(f"{g['n']:>3} {g['members']:>7}  {_pm(s['p_star'], s['p_star_err']):>14} "
-                     f"{_pm(s['width'], s['width_err']):>12} "
-                     f"{_pm(s['ratio'], s['ratio_err']):>13}  "
-                     f"{_pm(c['p_star'], c['p_star_err']):>14} "
-                     f"{_pm(c['ratio'], c['ratio_err']):>15}  "
-                     f"{_pm(f['p_star'], f['p_star_err']):>14}")
+        cells = []
+        for key in ("slip", "changes"):
+            f = g[key]
+            q = f.get("to_control", {"mean": [np.nan] * 2, "sem": [np.nan] * 2})
+            cells.append(f"  {_pm(f['p_star'], f['p_star_err']):>12} "
+                         f"{_pm(f['width'], f['width_err']):>12} "
+                         f"{_pm(f['ratio'], f['ratio_err']):>12} "
+                         f"{_pm(q['mean'][0], q['sem'][0], '.2f'):>12} "
+                         f"{_pm(q['mean'][1], q['sem'][1], '.2f'):>8}")
+        lines.append(f"{g['n']:>3} {g['members']:>7}" + "".join(cells))
     zero = summary.get("zero_pressure")
     if zero:
         lines.append(f"zero-pressure memory (members trained {zero['n'][-1]} cycles): "
@@ -213,4 +239,6 @@ def format_readout(summary: dict) -> str:
 
 
 def _pm(value, err, fmt=".3f") -> str:
-    return f"{value:{fmt}}" + ("" if not np.isfinite(err) else f" ± {err:.2g}")
+    if not np.isfinite(value):
+        return "-"
+    return f"{value:{fmt}}" + ("" if not np.isfinite(err) else f"±{err:.2g}")
