@@ -14,6 +14,7 @@ from jaxgran.build import build, build_model, stiffest_params
 from jaxgran.config import Config
 from jaxgran.engine import check_relax_config
 from jaxgran.errors import ConfigError
+from jaxgran.packing import Packing, box_lengths
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.results import FORMAT, VERSION, Results
 from jaxgran.sweep import format_summary, load_sweep, summarize, write_summary
@@ -178,7 +179,14 @@ def test_the_cli_refuses_it_in_one_line_with_exit_code_2(tmp_path, text, message
 # --- per-member params ---------------------------------------------------------------------
 
 def _packings(k=2, n=24):
-    return [jg.random_packing(n, phi=0.7, seed=s) for s in range(k)]
+    """k copies of n disks on a square lattice, loose (no overlap: nothing to relax)."""
+    radius = jg.bidisperse_radii(n)
+    lengths = box_lengths(radius, 0.5, 1.0)
+    side = int(np.ceil(np.sqrt(n)))
+    grid = (np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n]
+            + 0.5) * lengths / side
+    return [Packing(position=grid, radius=radius, mass=np.ones(n), lo=np.zeros(2), hi=lengths,
+                    seed=s) for s in range(k)]
 
 
 def test_prepare_ensemble_carries_one_params_set_per_member():
