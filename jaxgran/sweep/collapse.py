@@ -13,8 +13,9 @@ from matplotlib.figure import Figure
 
 def plot_collapse(summary: dict) -> Figure:
     """Two log-log panels, one curve per point that has the fit; points without it are
-    named in the title, panel by panel. Values <= 0 (after subtracting A_inf) cannot be drawn and are
-    counted per point in the legend."""
+    named in the title, panel by panel. Values <= 0 (after subtracting A_inf) cannot be
+    drawn and are counted per point in the legend. Every cycle is drawn, also those before
+    the fits' ``n_min``."""
     fig = Figure(figsize=(11, 4.6), layout="constrained")
     left, right = fig.subplots(1, 2)
     points = [p for p in summary["points"] if not p.get("missing")]
