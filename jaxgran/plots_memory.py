@@ -10,7 +10,8 @@ raises :class:`~jaxgran.plots.NothingToPlot` when the results hold nothing it ca
 * :func:`plot_readout_memory` (``readout_memory.png``): against n, P* / P_1, the rate
   ratio across P_1 and the rates over the control's below and above P_1;
 * :func:`plot_zero_pressure_memory` (``zero_pressure_memory.png``): the fraction of the
-  contacts at P_1 that changed since the previous cycle and |ΔΦ(P_1)| against the cycle.
+  contacts that changed since the previous cycle, at P_1 and at the loop's end (P ≈ 0),
+  and |ΔΦ(P_1)|, against the cycle.
 
 :func:`memory_figures` lists those a results file can give, for :func:`jaxgran.plots.plot`.
 Reduced units: length = small-disk diameter, mass = disk mass; P is a force per length.
@@ -130,10 +131,13 @@ def plot_zero_pressure_memory(results, summary: dict | None = None):
     top, bottom = fig.subplots(2, 1, sharex=True)
     n = np.asarray(zero["n"])
     top.errorbar(n, zero["network_change"], yerr=zero["network_change_sem"], fmt="o-",
-                 capsize=3)
+                 capsize=3, label="at $P_1$ (after recompression)")
+    top.errorbar(n, zero["network_change_zero"], yerr=zero["network_change_zero_sem"],
+                 fmt="s--", capsize=3, color="0.4", label="at the loop's end ($P \\approx 0$)")
+    top.legend(fontsize=8)
     bottom.errorbar(n, np.abs(zero["delta_phi"]), yerr=zero["delta_phi_sem"], fmt="s-",
                     capsize=3, color="tab:red")
-    top.set_ylabel("contacts at $P_1$ changed\nsince cycle $n - 1$ (fraction)")
+    top.set_ylabel("contacts changed\nsince cycle $n - 1$ (fraction)")
     bottom.set_ylabel("$|\\Phi_n(P_1) - \\Phi_{n-1}(P_1)|$")
     for ax in (top, bottom):
         ax.set_yscale("log")

@@ -315,3 +315,32 @@ def test_rates_over_the_control_show_a_suppression_below_p1_only():
     assert q["windows"] == [[0.5, 1.0], [1.0, 1.5]]
     assert abs(q["mean"][0] - 0.4) < 0.1 and abs(q["mean"][1] - 1.0) < 0.2
     assert all(0 < e < 0.1 for e in q["sem"])
+
+
+def test_zero_pressure_memory_from_turning_points():
+    """Three cycles of one member whose network at P_max changes by 2 of 5 contacts, then
+    not at all, while at P ~ 0 it changes completely: the statistics say so."""
+    from jaxgran.analysis.readout import zero_pressure_memory
+
+    rows = {k: [] for k in ("member", "cycle", "leg", "pressure", "phi", "landed", "slip")}
+
+    def add(cycle, leg, p, phi, landed=False):
+        for k, v in zip(rows, (0, cycle, leg, p, phi, landed, 0.0)):
+            rows[k].append(v)
+
+    add(0, COMPRESS, 0.0, 0.80)
+    phi_max = [0.850, 0.851, 0.8515]
+    for c in range(3):
+        add(c, COMPRESS, 0.5, phi_max[c] - 0.01)
+        add(c, COMPRESS, 1.0, phi_max[c], landed=True)
+        add(c, DECOMPRESS, 0.0, phi_max[c] - 0.02)
+    rows = {k: np.asarray(v) for k, v in rows.items()}
+    pmax = [np.array([1, 2, 3, 4]), np.array([1, 2, 3, 5]), np.array([1, 2, 3, 5])]
+    zero = [np.array([10, 11]), np.array([12]), np.array([13, 14])]
+    keys = [[item for c in range(3)
+             for item in ((c, COMPRESS, pmax[c]), (c, DECOMPRESS, zero[c]))]]
+    out = zero_pressure_memory(rows, keys, [0], p_max=1.0)
+    assert out["n"].tolist() == [2, 3]
+    np.testing.assert_allclose(out["network_change"], [0.4, 0.0])
+    np.testing.assert_allclose(out["network_change_zero"], [1.0, 1.0])
+    np.testing.assert_allclose(out["delta_phi"], [0.001, 0.0005], atol=1e-12)

@@ -156,9 +156,10 @@ def zero_pressure_memory(rows: dict, contact_keys: list, members, p_max: float) 
     """The seed's perfect memory at zero pressure, from ordinary training: after each
     decompression to ~0 the recompressed packing returns to Φ(P_max) and to the contacts
     at P_max. Per cycle n >= 2 (mean and s.e.m. over ``members``): ``network_change`` the
-    fraction of contacts at P_max that differ from cycle n − 1's (|A △ B| / |A ∪ B|), and
-    ``delta_phi`` Φ_n(P_max) − Φ_{n−1}(P_max)."""
-    changes, deltas = [], []
+    fraction of contacts at P_max that differ from cycle n − 1's (|A △ B| / |A ∪ B|),
+    ``network_change_zero`` the same at the loop's end (P ~ 0), and ``delta_phi``
+    Φ_n(P_max) − Φ_{n−1}(P_max)."""
+    changes, at_zero, deltas = [], [], []
     for m in members:
         sel = (rows["member"] == m) & (rows["leg"] != READOUT)
         own = {k: v[sel] for k, v in rows.items() if np.ndim(v) and len(v) == sel.size}
@@ -166,14 +167,16 @@ def zero_pressure_memory(rows: dict, contact_keys: list, members, p_max: float) 
         keys = [(c, l, k) for c, l, k in contact_keys[int(m)] if l != READOUT]
         table = cycle_table(own, [keys], p_max=p_max)
         changes.append(table["network_change_pmax"][0, 1:])
+        at_zero.append(table["network_change_end"][0, 1:])
         deltas.append(np.diff(table["phi_max"][0]))
     size = min(len(c) for c in changes)
-    changes = np.array([c[:size] for c in changes])
-    deltas = np.array([d[:size] for d in deltas])
+    changes, at_zero, deltas = (np.array([c[:size] for c in a])
+                                for a in (changes, at_zero, deltas))
     sem = lambda a: (np.std(a, axis=0, ddof=1) / np.sqrt(a.shape[0])  # noqa: E731
                      if a.shape[0] > 1 else np.full(a.shape[1], np.nan))
     return dict(n=np.arange(2, size + 2), network_change=changes.mean(axis=0),
-                network_change_sem=sem(changes), delta_phi=deltas.mean(axis=0),
+                network_change_sem=sem(changes), network_change_zero=at_zero.mean(axis=0),
+                network_change_zero_sem=sem(at_zero), delta_phi=deltas.mean(axis=0),
                 delta_phi_sem=sem(deltas), members=len(changes))
 
 
@@ -229,12 +232,14 @@ def format_readout(summary: dict) -> str:
     zero = summary.get("zero_pressure")
     if zero:
         lines.append(f"zero-pressure memory (members trained {zero['n'][-1]} cycles): "
-                     "fraction of contacts at P_1 changed since the previous cycle, and "
-                     "Delta Phi(P_1):")
-        for n, c, ce, d, de in zip(zero["n"], zero["network_change"],
-                                   zero["network_change_sem"], zero["delta_phi"],
-                                   zero["delta_phi_sem"]):
-            lines.append(f"  cycle {n:>3}: {_pm(c, ce, '.4f')}  {_pm(d, de, '.2e')}")
+                     "fraction of contacts changed since the previous cycle at P_1 and at "
+                     "the loop's end (P ~ 0), and Delta Phi(P_1):")
+        for n, c, ce, z, ze, d, de in zip(
+                zero["n"], zero["network_change"], zero["network_change_sem"],
+                zero["network_change_zero"], zero["network_change_zero_sem"],
+                zero["delta_phi"], zero["delta_phi_sem"]):
+            lines.append(f"  cycle {n:>3}: {_pm(c, ce, '.4f'):>16} {_pm(z, ze, '.3f'):>14} "
+                         f"{_pm(d, de, '.2e'):>18}")
     return "\n".join(lines)
 
 
