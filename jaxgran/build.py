@@ -143,7 +143,9 @@ def build_protocol(config: Config, lengths, relaxation):
         dt = relaxation.dt_max if isinstance(relaxation, FireConfig) else relaxation.dt
         params = AcousticPerturbation.params(config.perturbation, params,
                                              p_max=config.protocol.p_max, dt=dt, dtype=dtype)
-        protocol = AcousticPerturbation(protocol, rotation=config.perturbation.rotation)
+        # without friction nothing turns a disk, so a kicked rotation would never relax
+        protocol = AcousticPerturbation(protocol, rotation=config.perturbation.rotation
+                                        and config.contact.friction)
     if config.readout.enabled:  # members laid out by build_packings
         protocol, params = MemoryReadout.build(config, protocol, params)
     return protocol, params

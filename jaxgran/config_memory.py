@@ -30,7 +30,8 @@ class PerturbationSection:
       amplitude: kick strength as a fraction of ``p_max * d`` (see above).
       duration: MD time of each perturbation (reduced time units), rounded up to whole
         steps of the relaxation's time step.
-      rotation: kick the rotations too.
+      rotation: kick the rotations too (ignored without friction, where nothing would
+        ever stop a disk's spin).
       seed: seed of the kicks' random stream (member k uses the stream (seed, k)).
     """
 

@@ -111,8 +111,8 @@ def test_the_section_is_validated():
 
 SMALL = Config.from_dict({
     "run": {"name": "perturbed", "members": 2, "seed": 3},
-    "packing": {"n": 40, "phi": 0.80},
-    "protocol": {"p_max": 2.0, "strain_step": 2e-3, "n_cycles": 2},
+    "packing": {"n": 40, "phi": 0.70},
+    "protocol": {"p_max": 2.0, "strain_step": 1e-3, "n_cycles": 2},
     "perturbation": {"from_cycle": 2, "amplitude": 0.1, "duration": 0.3},
     "output": {"figures": False, "snapshots": False},
 })
@@ -164,29 +164,33 @@ def test_a_perturbed_run_resumes_with_the_same_kicks(perturbed, tmp_path, monkey
 
 def _balance(dt_fraction):
     """Per-step energy residual of a perturbed, frictionless run relaxed by damped MD:
-    (elastic energy after the relaxation) - (after the move) - (kicks) + (dissipation),
-    relative to the kick energy, over the perturbed steps."""
+    (elastic energy after the relaxation) - (after the move) - (kicks' work) +
+    (dissipation), summed in absolute value over the steps, relative to the energy that
+    went through them (|kicks' work| + dissipation). The kicks' work may be negative on a
+    step where fast disks are kicked against their motion."""
     config = SMALL.replace(
         run={"members": 1}, contact={"friction": False},
-        protocol={"n_cycles": 1, "strain_step": 4e-3},
+        protocol={"n_cycles": 1, "strain_step": 2e-3},
         perturbation={"from_cycle": 1, "amplitude": 0.2, "duration": 0.3},
         relax={"method": "damped", "dt": dt_fraction, "global_damping": 5.0})
     rows = run(config, None, progress=False).rows
+    assert np.all(rows["status"] == 0)
     elastic = rows["normal_energy"] + rows["tangential_energy"]
-    lost = rows["slip"] + rows["contact_damping"] + rows["global_damping"]
+    lost = np.diff(rows["slip"] + rows["contact_damping"] + rows["global_damping"])
     kicks = np.diff(rows["kick_energy"])
-    residual = elastic[1:] - rows["moved_energy"][1:] - kicks + np.diff(lost)
-    return np.abs(residual).sum() / kicks.sum(), kicks.sum()
+    residual = elastic[1:] - rows["moved_energy"][1:] - kicks + lost
+    return np.abs(residual).sum() / (np.abs(kicks).sum() + lost.sum()), np.abs(kicks).sum()
 
 
 @pytest.mark.integration
 def test_the_kicks_energy_balance_closes_at_second_order_in_dt():
     # Without friction the contact forces are smooth, so velocity Verlet books the work of
-    # the dashpots and the global damping to O(dt^2): what the kicks inject is the elastic
+    # the dashpots and the global damping to O(dt^2): the kicks' work is the elastic
     # energy gained plus what the damping took, step by step. (With Coulomb slips the
-    # tally converges at first order, as for any MD: tests/test_energy.py.)
-    coarse, injected = _balance(0.2)
+    # tally converges at first order, as for any MD: tests/test_energy.py.) Measured:
+    # 6.5e-3 at dt = 0.2 of the bound, 1.3e-3 at 0.1.
+    coarse, kicked = _balance(0.2)
     fine, _ = _balance(0.1)
-    assert injected > 0
-    assert fine < 2e-2, fine
+    assert kicked > 0
+    assert fine < 4e-3, fine
     assert coarse / fine > 2.5, (coarse, fine)
