@@ -69,6 +69,9 @@ def _parser() -> argparse.ArgumentParser:
                          help="a perturbed run's folder (its A_n from [perturbation]."
                          "from_cycle on) or a number: also fit A_n - A_inf = B n^-theta "
                          "with this A_inf held")
+    analyze.add_argument("--a-inf-skip", type=int, default=0, metavar="K",
+                         help="leave out the first K perturbed cycles of --a-inf-from's run "
+                         "(a transient before A_n goes flat)")
     analyze.add_argument("--csv", nargs="?", const="-", metavar="FILE",
                          help="write the per-cycle table (means and s.e.m.) as CSV to FILE, "
                          "or to stdout without FILE; no fits")
@@ -86,6 +89,8 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--destroyed", type=pathlib.Path, metavar="RUN",
                       help="with --a-inf-from: add RUN, a run perturbed from a later cycle "
                       "on (memory destroyed mid-training), to fig_memory.png")
+    plot.add_argument("--a-inf-skip", type=int, default=0, metavar="K",
+                      help="leave out the first K perturbed cycles of --a-inf-from's run")
     sub.add_parser("config", help="print every configuration key with its default")
     sweep = sub.add_parser("sweep", help="run a grid of configurations and compare them",
                            description="Run every point of SWEEP.toml's grid (docs/sweeps.md) "
@@ -212,7 +217,7 @@ def _analyze(args) -> int:
         from jaxgran.errors import InputError
 
         try:
-            a_inf = a_inf_of(args.a_inf_from)
+            a_inf = a_inf_of(args.a_inf_from, skip=args.a_inf_skip)
         except ValueError as err:
             raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
     analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap, a_inf=a_inf)
@@ -245,7 +250,7 @@ def _plot(args) -> int:
         destroyed = None if args.destroyed is None else Results.load(args.destroyed)
         try:
             fig = plot_memory(results, Results.load(args.a_inf_from), destroyed,
-                              n_min=args.n_min)
+                              n_min=args.n_min, skip=args.a_inf_skip)
         except (ValueError, NothingToPlot) as err:
             raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
         fig.savefig(folder / "fig_memory.png", dpi=130)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf
+from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf, perturbed_cycles
 from jaxgran.analysis.report import cycle_summary
 from jaxgran.plots import InlineFigure, NothingToPlot, integer_n_axis
 
@@ -33,10 +33,11 @@ def _name(results):
     return results.header.get("config", {}).get("run", {}).get("name", "run")
 
 
-def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1):
+def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1, skip: int = 0):
     """The figure; ``regular``, ``perturbed``, ``destroyed``: :class:`~jaxgran.results.
-    Results` (the perturbed one from cycle 1, or from some cycle on)."""
-    a = measured_a_inf(perturbed)
+    Results` (the perturbed one from cycle 1, or from some cycle on; A_∞ from its
+    perturbed cycles after the first ``skip``)."""
+    a = measured_a_inf(perturbed, skip=skip)
     fig = InlineFigure(figsize=(6.2, 4.6), layout="constrained")
     ax = fig.subplots()
     n, mean, sem = _mean_sem(regular)
@@ -58,13 +59,13 @@ def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1):
                     label=fr"fit {boot.fit.amplitude:.3g} $n^{{-\theta}}$, "
                           fr"$\theta$ = {boot.fit.exponent:.2f}{pm}")
     pn, pmean, psem = _mean_sem(perturbed)
-    first = a["cycles"][0]
-    sel = pn >= first
+    sel = pn >= perturbed_cycles(perturbed)[0] + 1  # all its perturbed cycles
     ax.errorbar(pn[sel], pmean[sel], yerr=np.nan_to_num(psem[sel]), fmt="s",
                 color="tab:blue", ms=4, capsize=2,
                 label=fr"perturbed ({_name(perturbed)}): $A_n$")
     ax.axhspan(a["a_inf"] - a["sem"], a["a_inf"] + a["sem"], color="tab:blue", alpha=0.15,
-               label=fr"$A_\infty$ = {a['a_inf']:.3g} $\pm$ {a['sem']:.2g}")
+               label=fr"$A_\infty$ = {a['a_inf']:.3g} $\pm$ {a['sem']:.2g} (cycles "
+                     fr"{a['cycles'][0]}-{a['cycles'][-1]})")
     top = n.max()
     if destroyed is not None:
         dn, dmean, dsem = _mean_sem(destroyed)

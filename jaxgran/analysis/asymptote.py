@@ -108,15 +108,16 @@ def fit_with_a_inf(area, a_inf: float, a_inf_sem: float = 0.0, *, n_min: int = 1
     return boot, shifted
 
 
-def a_inf_of(spec) -> dict:
-    """A measured A_∞ from ``spec``: a number (sem 0) or a perturbed run's folder."""
+def a_inf_of(spec, *, skip: int = 0) -> dict:
+    """A measured A_∞ from ``spec``: a number (sem 0) or a perturbed run's folder (its
+    first ``skip`` perturbed cycles left out, see :func:`measured_a_inf`)."""
     try:
         return dict(a_inf=float(spec), sem=0.0, source="given")
     except (TypeError, ValueError):
         pass
     from jaxgran.results import Results
 
-    return measured_a_inf(Results.load(pathlib.Path(spec)))
+    return measured_a_inf(Results.load(pathlib.Path(spec)), skip=skip)
 
 
 def _name(results) -> str:

@@ -123,8 +123,9 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
                                   **shifted)
     from jaxgran.analysis.asymptote import measured_a_inf, perturbed_cycles
 
-    if perturbed_cycles(results).size >= 2:  # a perturbed run measures A_inf itself
-        fits["a_inf_measured"] = measured_a_inf(results)
+    if perturbed_cycles(results).size - (n_min - 1) >= 2:  # a perturbed run: A_inf itself
+        fits["a_inf_measured"] = measured_a_inf(results, skip=max(
+            0, n_min - 1 - int(perturbed_cycles(results)[0])))
     config = h.get("config", {})
     run = dict(name=config.get("run", {}).get("name"), members=h.get("members"), n=h.get("n"),
                mu=config.get("contact", {}).get("mu"),
