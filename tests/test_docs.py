@@ -98,6 +98,10 @@ def test_every_opt_out_names_its_reason_and_precedes_a_python_block():
                 f"{path.name}:{line}: a not-run marker must be the line before a ```python fence")
 
 
+def test_every_checked_file_still_has_runnable_examples():
+    assert set(EXPECTED) <= {p.name for p in runnable_docs()}
+
+
 def test_extractor_finds_the_readme_examples_and_an_opt_out(tmp_path):
     doc = tmp_path / "x.md"
     doc.write_text("text\n```python\na = 1\n```\n\n<!-- not-run: needs a GPU -->\n"
