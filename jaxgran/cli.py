@@ -203,6 +203,12 @@ def _analyze(args) -> int:
     from jaxgran.results import Results
 
     results = Results.load(args.folder)
+    if results.header.get("readout"):  # a readout run: its own table (no cycle fits)
+        from jaxgran.analysis.readout import format_readout, readout_summary
+
+        summary = readout_summary(results, n_boot=args.bootstrap)
+        print(json.dumps(summary, indent=1) if args.json else format_readout(summary))
+        return 0
     if args.csv is not None:
         if args.csv == "-":
             write_csv(cycle_summary(results), sys.stdout)
