@@ -166,6 +166,7 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
             raise start_above_error(config, k, float(np.asarray(members_now.last.pressure)[k]))
         too_large = watch_overlaps(config, header, record.turns, r.packings)
         if too_large is not None:  # save what is done, then refuse to go on
+            header["stopped"] = str(too_large)
             save(members_now, saved["done"])
             raise too_large
         info = progress_info(members_now, n_cycles)

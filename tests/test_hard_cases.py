@@ -3,8 +3,9 @@ cause; never a NaN, never a silent wrong number.
 
 Small scenes (at most 64 disks, reduced units: length = small-disk diameter, mass = disk
 mass). Relaxations of one scene share one compiled program (the contact constants are
-leaves), so the file's cost is a handful of compilations; the cases that train or replay
-a protocol are marked ``integration``.
+leaves), so the file's cost is its compilations; the cases that took over ~40 s each on
+the shared 2-core machine (compilation under load, roughly 20 s alone), and every case
+that trains, replays or differentiates, are marked ``integration``.
 """
 
 import dataclasses
@@ -98,6 +99,7 @@ def test_mu_zero_and_mu_ten_relax_to_equilibria_with_their_friction_law(squeezed
 # --------------------------------------------------------------------------------------
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("ratio", [5.0, 10.0])
 def test_size_ratio_1_to_5_and_1_to_10_find_every_contact(ratio):
     radius = jg.bidisperse_radii(24, ratio)
@@ -142,6 +144,7 @@ def _cage(small_velocity=(0.0, 0.0)):
     return model, fns, system, state
 
 
+@pytest.mark.integration
 def test_a_caged_rattler_converges_without_force_or_contact():
     model, fns, system, state = _cage(small_velocity=(0.3, 0.2))
     result = jg.relax(model, fns, _fire(system), system, state)
@@ -154,6 +157,7 @@ def test_a_caged_rattler_converges_without_force_or_contact():
     assert float(jg.pressure(result.forces.stress)) > 0
 
 
+@pytest.mark.integration
 def test_coincident_disks_are_pushed_apart_not_left_overlapping():
     radius = np.array([0.5, 0.5, 0.7])
     lengths = np.array([4.0, 4.0])
@@ -243,6 +247,7 @@ def test_time_step_at_one_and_a_half_of_the_bound_is_refused():
         _small_run(relax={"dt": 1.5})
 
 
+@pytest.mark.integration
 def test_time_step_at_nine_tenths_of_the_bound_stops_or_gives_the_small_step_equilibrium():
     """0.9 of the single-contact bound at the largest overlap seen (the cage's start): each
     method reaches the equilibrium that 0.05 of the bound reaches, or stops with a
@@ -320,6 +325,7 @@ def test_member_overlaps_match_the_all_pairs_measure(squeezed):
     assert np.isnan(member_overlaps(nan, add(system))[0])
 
 
+@pytest.mark.integration
 def test_a_run_whose_start_is_too_stiff_for_its_time_step_is_refused_before_work(tmp_path):
     """Issue 15 defect 5: damped MD sized for overlaps of 1e-4 at the whole bound, from a
     packing with overlaps of ~1e-2, went NaN after 183 s and saved nothing."""
@@ -435,6 +441,7 @@ def _grew(before, after) -> bool:
     return (b.pairs, b.candidates, b.cells) != (a.pairs, a.candidates, a.cells)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("method", ["fire", "damped"])
 def test_relaxation_with_a_list_that_overflows_equals_an_ample_one(scenes, method):
     results = []
@@ -454,6 +461,7 @@ def test_relaxation_with_a_list_that_overflows_equals_an_ample_one(scenes, metho
                                   _all_pair_contacts(tight.state.position, r))
 
 
+@pytest.mark.integration
 def test_md_with_a_list_that_overflows_equals_an_ample_one(scenes):
     finals = []
     for model, fns, system, state in scenes:
@@ -469,3 +477,188 @@ def test_md_with_a_list_that_overflows_equals_an_ample_one(scenes):
     r = scenes[0][2].particles.radius
     np.testing.assert_array_equal(_list_contacts(tight, r), _all_pair_contacts(tight.position,
                                                                                r))
+
+
+@pytest.mark.integration
+def test_equilibrium_after_a_list_overflow_equals_an_ample_list(scenes):
+    """The implicit derivatives at a state relaxed with a list that overflowed (and was
+    regrown) are those of the state relaxed with ample buffers: no contact lost."""
+    from jaxgran.gradients.implicit import equilibrium
+
+    values = []
+    for model, fns, system, state in scenes:
+        relaxed = jg.relax(model, fns, _fire(system, overlap=0.2), system, state,
+                           overlap=0.2).state
+
+        def p_of(k_n, system=system, relaxed=relaxed, model=model):
+            s = dataclasses.replace(system, params=dataclasses.replace(system.params,
+                                                                       k_n=k_n))
+            _, forces = equilibrium(model, s, relaxed)
+            return jg.pressure(forces.stress), forces.num_contacts
+
+        (p, contacts), dp = jax.value_and_grad(p_of, has_aux=True)(system.params.k_n)
+        r = system.particles.radius
+        assert int(contacts) == _all_pair_contacts(relaxed.position, r).size
+        values.append((float(p), float(dp)))
+    (p_tight, dp_tight), (p_ample, dp_ample) = values
+    assert np.isfinite(dp_tight) and dp_tight != 0
+    np.testing.assert_allclose([p_tight, dp_tight], [p_ample, dp_ample], rtol=1e-8)
+
+
+@pytest.mark.integration
+def test_rollout_with_a_list_sized_past_its_overflow_equals_an_ample_one(scenes):
+    from jaxgran.gradients.dynamics import rollout, with_room
+
+    finals = []
+    for model, fns, system, state in scenes:
+        moving = dataclasses.replace(state, velocity=jnp.asarray(
+            np.random.default_rng(0).normal(0, 0.5, state.position.shape)))
+        dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.2)
+        sized = with_room(model, fns, system, moving, dt, 400)
+        final, _ = jax.jit(lambda s, fns=fns, system=system, model=model, dt=dt: rollout(
+            model, fns, system, s, dt, 400))(sized)
+        assert not bool(final.pairs.overflow)
+        finals.append((moving, sized, final))
+    (tight_in, tight_sized, tight), (_, _, ample) = finals
+    assert _grew(tight_in.pairs, tight_sized.pairs)  # the tight list had to be grown
+    np.testing.assert_allclose(tight.position, ample.position, atol=1e-10)
+
+
+# --------------------------------------------------------------------------------------
+# the training run, its replay, a near-floppy decompression, stuck and NaN stops
+# --------------------------------------------------------------------------------------
+
+TRAIN = _small_run(packing={"n": 24, "phi": 0.70}, protocol={"p_max": 5.0,
+                                                              "strain_step": 2e-3})
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """One cycle of 2 x 24 disks on a list with no head-room and on an ample one."""
+    from jaxgran.build import build
+    from jaxgran.engine import stack_pair_lists
+    from jaxgran.protocol.cycle import run_cycles
+
+    r = build(TRAIN)
+    runs = {}
+    for name, multiplier in (("tight", 1.0), ("ample", 3.0)):
+        fns = dataclasses.replace(r.pair_fns, capacity_multiplier=multiplier,
+                                  pair_headroom=multiplier)
+        x = list(r.state.position)
+        lists = [fns.allocate(p, radius=radius) for p, radius in
+                 zip(x, r.system.particles.radius)]
+        state = dataclasses.replace(r.state, pairs=stack_pair_lists(fns, x, lists))
+        system, final, rows = run_cycles(r.model, fns, r.relaxation, TRAIN.protocol,
+                                         r.system, state, overlap=TRAIN.relax.overlap)
+        runs[name] = (fns, state, final, rows)
+    return r, runs
+
+
+@pytest.mark.integration
+def test_training_run_with_a_list_that_overflows_equals_an_ample_one(trained):
+    r, runs = trained
+    _, tight_in, tight_final, tight = runs["tight"]
+    _, _, _, ample = runs["ample"]
+    assert _grew(tight_in.pairs, tight_final.pairs)
+    # Other buffer sizes sum the same forces in another order: the loose states (P ~ 1e-5,
+    # judged on the loading's absolute scale) differ at 1e-7 of themselves, nothing more.
+    np.testing.assert_array_equal(tight["member"], ample["member"])
+    np.testing.assert_allclose(tight["pressure"], ample["pressure"], rtol=1e-6,
+                               atol=1e-9 * TRAIN.protocol.p_max)
+    np.testing.assert_allclose(tight["phi"], ample["phi"], rtol=1e-9)
+    for k in range(2):
+        for (c, leg, keys), (_, _, keys_ample) in zip(tight["contact_keys"][k],
+                                                      ample["contact_keys"][k]):
+            np.testing.assert_array_equal(keys, keys_ample)
+    assert np.all(tight["status"] == st.CONVERGED)
+
+
+@pytest.mark.integration
+@pytest.mark.xfail(strict=True, raises=AttributeError,
+                   reason="replay is broken at HEAD: protocol.step.SingleStep has no "
+                   "'pressure' field, which inflight._observe now reads (the defect-13 seam "
+                   "change); reported to the lead")
+def test_replay_with_a_list_that_overflows_retraces_the_run(trained):
+    from jaxgran.gradients.forward import Path, run_replay
+
+    r, runs = trained
+    rows = runs["ample"][3]
+    path = Path.from_rows(rows, 0)
+    one = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
+    outputs = []
+    for name in ("tight", "ample"):
+        fns, state = runs[name][0], runs[name][1]
+        _, _, out = run_replay(r.model, fns, r.relaxation, one(r.system), one(state),
+                               jnp.asarray(path.displacement), affine=TRAIN.protocol.affine)
+        outputs.append(out)
+    tight, ample = outputs
+    np.testing.assert_allclose(tight.pressure, ample.pressure, rtol=1e-10)
+    np.testing.assert_array_equal(tight.contacts, ample.contacts)
+    np.testing.assert_allclose(tight.pressure, path.pressure, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.integration
+def test_near_floppy_decompression_unloads_or_stops_naming_the_keys():
+    """P_max barely above jamming (overlaps ~1e-4): the decompression reaches P ~ 0
+    through nearly isostatic states, judged on the loading's scale."""
+    from jaxgran.build import build
+    from jaxgran.protocol.cycle import run_cycles
+
+    config = TRAIN.replace(protocol={"p_max": 0.05})
+    r = build(config)
+    try:
+        _, _, rows = run_cycles(r.model, r.pair_fns, r.relaxation, config.protocol,
+                                r.system, r.state, overlap=config.relax.overlap)
+    except st.StuckError as error:  # the other honest outcome: named, with its keys
+        assert "max_steps_per_leg" in str(error) and "strain_step" in str(error)
+        return
+    for key in ("pressure", "phi"):
+        assert np.all(np.isfinite(rows[key]))
+    for k in range(2):
+        mine = rows["member"] == k
+        p, leg, status = rows["pressure"][mine], rows["leg"][mine], rows["status"][mine]
+        assert np.all(status == st.CONVERGED)
+        assert p[rows["landed"][mine]][0] >= 0.05
+        assert p[-1] <= config.protocol.p_zero * 0.05 and leg[-1] == 1  # unloaded
+        assert rows["phi"][mine][rows["landed"][mine]][0] > rows["phi"][mine][-1]
+
+
+@pytest.mark.integration
+def test_a_leg_that_never_turns_and_a_start_above_p_max_are_named_user_errors(trained):
+    from jaxgran.protocol.cycle import run_cycles
+
+    r, runs = trained
+    fns, state = runs["ample"][0], runs["ample"][1]
+    stuck = dataclasses.replace(TRAIN.protocol, max_steps_per_leg=2)
+    with pytest.raises(st.StuckError, match=r"max_steps_per_leg"):
+        run_cycles(r.model, fns, r.relaxation, stuck, r.system, state,
+                   overlap=TRAIN.relax.overlap)
+    above = dataclasses.replace(TRAIN.protocol, p_max=1e-9)
+    with pytest.raises(ConfigError, match=r"\[protocol\]\.p_max"):
+        run_cycles(r.model, fns, r.relaxation, above, r.system, state,
+                   overlap=TRAIN.relax.overlap)
+
+
+@pytest.mark.integration
+def test_a_cell_list_that_overflows_is_regrown_and_finds_every_contact(scenes):
+    """A list allocated with one disk per cell (a spread-out configuration), then used
+    where cells hold several: the first rebuild overflows the cell buffer."""
+    (model, fns, system, state), (_, ample_fns, _, ample_state) = scenes
+    n = state.position.shape[0]
+    margin = np.asarray(fns.offset)
+    span = np.asarray(fns.box)
+    grid = np.stack(np.meshgrid((np.arange(4) + 0.5) / 4, (np.arange(6) + 0.5) / 6),
+                    -1).reshape(-1, 2)[:n]
+    spread = jnp.asarray(grid * span - margin)
+    sparse = fns.allocate(spread, radius=system.particles.radius)
+    crowded = dataclasses.replace(state, pairs=sparse)
+    result = jg.relax(model, fns, _fire(system, overlap=0.2), system, crowded, overlap=0.2)
+    _assert_equilibrium(result, system)
+    before, after = PairListFns.capacity(sparse), PairListFns.capacity(result.state.pairs)
+    assert after.cells > before.cells  # the cell buffer overflowed and was regrown
+    reference = jg.relax(model, ample_fns, _fire(system, overlap=0.2), system, ample_state,
+                         overlap=0.2)
+    np.testing.assert_allclose(result.state.position, reference.state.position, atol=1e-10)
+    r = system.particles.radius
+    np.testing.assert_array_equal(_list_contacts(result.state, r),
+                                  _all_pair_contacts(result.state.position, r))

@@ -161,8 +161,10 @@ def member_error(model, relax_config, protocol, params, members, *,
     if code == NON_FINITE:
         overlap = float(member_overlaps(members.base_state, members.base_system)[k])
         bound = time_step_bound(model, pick(members.base_system), overlap)
-        where = (f"state of member {k} in cycle {int(pstate.cycle) + 1}, "
-                 f"{'compression' if int(pstate.leg) == COMPRESS else 'decompression'}")
+        clock = getattr(pstate, "training", pstate)  # a wrapper's (readout) holds it
+        cycle, leg = int(getattr(clock, "cycle", -1)), int(getattr(clock, "leg", -1))
+        where = (f"state of member {k} in cycle {cycle + 1}, "
+                 f"{'compression' if leg == COMPRESS else 'decompression'}")
         return st.NonFiniteError(st.non_finite_message(
             where, int(last.iterations), overlap, relax_time_step(relax_config), bound=bound,
             advice=advice))
