@@ -256,7 +256,7 @@ def test_small_readout_run(small_readout):
 
 
 @pytest.mark.integration
-def test_small_readout_figures_and_table(small_readout, tmp_path):
+def test_small_readout_figures_and_table(small_readout, tmp_path, capsys):
     from jaxgran.analysis.readout import format_readout, readout_summary
     from jaxgran.plots import plot
 
@@ -267,6 +267,12 @@ def test_small_readout_figures_and_table(small_readout, tmp_path):
     lines = text.splitlines()
     assert lines[3].split()[:2] == ["0", "1"] and lines[4].split()[:2] == ["1", "1"]
     assert lines[3].split()[-2:] == ["-", "-"]  # the control against itself: nothing
+    from jaxgran.cli import main
+
+    _, _, out = small_readout
+    assert main(["analyze", str(out), "--bootstrap", "0"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[3].split()[:2] == ["0", "1"] and printed[4].split()[:2] == ["1", "1"]
     figures = plot(results, tmp_path)
     assert set(figures) == {"readout_rates", "readout_memory"}
     assert "zero_pressure_memory" in figures.skipped  # no member trained twice
