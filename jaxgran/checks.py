@@ -289,8 +289,9 @@ def check_start_pressure(config, packing, path) -> None:
 def start_pressure(config, packing) -> tuple[float, float]:
     """``(P, imbalance)`` of a packing as it is.
 
-    P is the Love–Weber pressure of the normal contact forces (disk–disk and disk–wall) of
-    its overlaps under ``[contact]``; tangential forces add nothing to the trace. The
+    P is the Love–Weber pressure of the normal contact forces of its overlaps under
+    ``[contact]``, of the contacts ``[protocol].pressure`` names (disk–disk, or disk–disk
+    and disk–wall); tangential forces add nothing to the trace. The
     imbalance is the largest, over disks, of the net normal force beyond what the Coulomb
     caps of the disk's contacts (``mu``, ``mu_wall`` times their normal forces) could
     balance, over the mean contact force: <= 0 for a packing that may be in frictional
@@ -322,7 +323,8 @@ def start_pressure(config, packing) -> tuple[float, float]:
             f = np.where(d > 0, _normal_force(config, np.maximum(d, 0), r), 0.0)
             net[:, axis] += side * f
             cap += config.contact.mu_wall * f
-            stress_trace += float(np.sum(f * np.where(d > 0, gap, 0.0)))
+            if config.protocol.pressure == "pairs+walls":  # else P is the pairs' alone
+                stress_trace += float(np.sum(f * np.where(d > 0, gap, 0.0)))
             magnitudes.append(f[d > 0])
     loads = np.concatenate(magnitudes)
     area = float(np.prod(hi - lo))
