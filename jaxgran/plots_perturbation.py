@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf, perturbed_cycles
+from jaxgran.analysis.asymptote import (fit_with_a_inf, measured_a_inf, perturbed_cycles,
+                                        regular_area)
 from jaxgran.analysis.report import cycle_summary
 from jaxgran.plots import InlineFigure, NothingToPlot, integer_n_axis
 
@@ -41,15 +42,16 @@ def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1, skip: int
     fig = InlineFigure(figsize=(6.2, 4.6), layout="constrained")
     ax = fig.subplots()
     n, mean, sem = _mean_sem(regular)
+    area = regular_area(regular)  # a run perturbed later on: its regular cycles only
+    n, mean, sem = n[:area.shape[1]], mean[:area.shape[1]], sem[:area.shape[1]]
     shown = np.isfinite(mean - a["a_inf"]) & (mean - a["a_inf"] > 0)
     if not shown.any():
         raise NothingToPlot("no regular cycle has A_n above the measured A_inf")
     ax.errorbar(n[shown], (mean - a["a_inf"])[shown], yerr=np.nan_to_num(sem[shown]),
                 fmt="o", color="tab:red", ms=4, capsize=2,
                 label=fr"regular ({_name(regular)}): $A_n - A_\infty$")
-    if np.shape(regular.table["area"])[1] - (n_min - 1) >= 3:
-        boot, _ = fit_with_a_inf(regular.table["area"], a["a_inf"], a["sem"], n_min=n_min,
-                                 n_boot=50)
+    if area.shape[1] - (n_min - 1) >= 3:
+        boot, _ = fit_with_a_inf(area, a["a_inf"], a["sem"], n_min=n_min, n_boot=50)
         if boot.fit.converged:
             grid = np.geomspace(max(n_min, 1), n.max(), 100)
             err = boot.exponent_std

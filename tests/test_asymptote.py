@@ -109,3 +109,13 @@ def test_analyze_reports_a_perturbed_runs_own_a_inf():
     m = analysis["fits"]["a_inf_measured"]
     assert m["cycles"] == [1, 2, 3, 4, 5, 6]
     assert abs(m["a_inf"] - 0.01) < 4 * m["sem"]
+
+
+def test_a_run_perturbed_later_is_fitted_on_its_regular_cycles_only():
+    n = np.arange(1, 16)
+    area = np.where(n <= 10, 0.01 + 0.05 / n, 5.0) * np.ones((3, 1))  # 5.0: perturbed
+    res = _results(area * np.random.default_rng(5).lognormal(0, 0.02, (3, 15)), 11)
+    res.table.update(compaction=1e-3 / n * np.ones((3, 1)))
+    fixed = analyze(res, n_boot=10, a_inf=dict(a_inf=0.01, sem=0.0, source="given"))[
+        "fits"]["area_fixed"]
+    assert fixed["n_used"] == 10 and abs(fixed["exponent"] - 1.0) < 0.1

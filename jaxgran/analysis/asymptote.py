@@ -33,6 +33,14 @@ def perturbed_cycles(results) -> np.ndarray:
     return np.arange(first - 1, cycles)
 
 
+def regular_area(results) -> np.ndarray:
+    """(members, cycles) A_n of the cycles before the first perturbed one (all of a
+    regular run's): the trained loops a measured A_∞ is subtracted from."""
+    area = np.asarray(results.table["area"], float)
+    perturbed = perturbed_cycles(results)
+    return area[:, :perturbed[0]] if perturbed.size else area
+
+
 def measured_a_inf(results, *, skip: int = 0) -> dict:
     """A_∞ from a perturbed run: the mean of its perturbed cycles' A_n.
 
@@ -124,4 +132,5 @@ def _name(results) -> str:
     return str(results.header.get("config", {}).get("run", {}).get("name", "the run"))
 
 
-__all__ = ["a_inf_of", "fit_with_a_inf", "measured_a_inf", "perturbed_cycles"]
+__all__ = ["a_inf_of", "fit_with_a_inf", "measured_a_inf", "perturbed_cycles",
+           "regular_area"]

@@ -114,13 +114,14 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
     fits = dict(area=_fit_dict(area, 4 + n_min - 1, cycles),
                 compaction=_fit_dict(compaction, 4 + n_min - 1, cycles))
     if a_inf is not None:
-        from jaxgran.analysis.asymptote import fit_with_a_inf
+        from jaxgran.analysis.asymptote import fit_with_a_inf, regular_area
 
-        fixed, shifted = (fit_with_a_inf(table["area"], a_inf["a_inf"], a_inf["sem"],
+        regular = regular_area(results)  # a run perturbed later: its regular cycles only
+        fixed, shifted = (fit_with_a_inf(regular, a_inf["a_inf"], a_inf["sem"],
                                          n_min=n_min, n_boot=n_boot, seed=seed)
-                          if usable >= 3 else (None, {}))
-        fits["area_fixed"] = dict(_fit_dict(fixed, 3 + n_min - 1, cycles), a_inf=a_inf,
-                                  **shifted)
+                          if regular.shape[1] - (n_min - 1) >= 3 else (None, {}))
+        fits["area_fixed"] = dict(_fit_dict(fixed, 3 + n_min - 1, regular.shape[1]),
+                                  a_inf=a_inf, **shifted)
     from jaxgran.analysis.asymptote import measured_a_inf, perturbed_cycles
 
     if perturbed_cycles(results).size - (n_min - 1) >= 2:  # a perturbed run: A_inf itself
