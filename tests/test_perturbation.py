@@ -124,6 +124,7 @@ def perturbed(tmp_path_factory):
     return out, run(SMALL, out, progress=False)
 
 
+@pytest.mark.integration  # two small training runs, ~1 min each
 def test_kicks_only_in_the_perturbed_cycles(perturbed):
     _, res = perturbed
     rows = res.rows
@@ -137,6 +138,7 @@ def test_kicks_only_in_the_perturbed_cycles(perturbed):
     assert res.header["config"]["perturbation"]["seed"] == 0
 
 
+@pytest.mark.integration  # two small training runs, ~1 min each
 def test_a_perturbed_run_resumes_with_the_same_kicks(perturbed, tmp_path, monkeypatch):
     import jaxgran.runner as runner_module
 

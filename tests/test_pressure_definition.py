@@ -51,6 +51,7 @@ def test_the_default_is_the_seeds_disk_disk_stress():
         Config().replace(protocol={"pressure": "walls"})
 
 
+@pytest.mark.integration  # two 48-disk training cycles
 def test_each_definition_turns_on_its_own_pressure(runs):
     for definition, rows in runs.items():
         own = _pair_p(rows) if definition == "pairs" else _total_p(rows)
@@ -68,6 +69,7 @@ def test_each_definition_turns_on_its_own_pressure(runs):
     assert phi_max["pairs"] > phi_max["pairs+walls"]
 
 
+@pytest.mark.integration  # two 48-disk training cycles
 def test_the_whole_stress_equals_the_wall_loads_at_equilibrium(runs):
     rows = runs["pairs+walls"]
     landed = rows["landed"]
