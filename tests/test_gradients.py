@@ -105,6 +105,7 @@ def test_implicit_gradient_of_pressure_matches_re_relaxing(relaxed):
     assert float(g_params.gamma_n) == 0.0 and float(g_params.mu) == 0.0
 
 
+@pytest.mark.integration  # Newton at shifted starts, ~45 s CPU
 def test_implicit_gradient_with_respect_to_the_start(relaxed):
     """dx*/dx0 is carried by the tangential springs alone (zero without friction); checked
     against the anchored equilibrium solved by Newton at a shifted start."""
@@ -364,6 +365,7 @@ def test_gradients_finite_at_the_contact_edge(gap):
     assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(grads))
 
 
+@pytest.mark.integration  # two relaxations through a slip, ~35 s CPU
 def test_gradients_finite_through_a_slip_and_an_opening_contact():
     """A dynamics window in which contacts slip and open: gradients finite, never NaN."""
     params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.1, mu_wall=0.1)

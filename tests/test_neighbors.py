@@ -54,6 +54,7 @@ def test_rebuild_schedules_match_all_pairs_reference(packing):
         np.testing.assert_array_equal(other[1], ref[1])
 
 
+@pytest.mark.integration  # MD, regrown list vs ample, ~30 s CPU (fast tier: the next test)
 def test_overflow_is_detected_and_redone_with_more_room(packing):
     # Capacity exactly the initial occupancy: the first rebuild that meets a new pair
     # overflows. simulate() must grow the list and redo the chunk, matching an ample list.
