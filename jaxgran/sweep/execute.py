@@ -29,6 +29,7 @@ from jaxgran import status as st
 from jaxgran.build import build_model, build_packings
 from jaxgran.checks import input_digest
 from jaxgran.errors import ConfigError, UserError
+from jaxgran.protocol import DECOMPRESS, cycle_table
 from jaxgran.results import Results
 from jaxgran.sweep.spec import Group, Sweep
 
@@ -140,18 +141,30 @@ def split_ensemble(merged: Results, group: Group, out: pathlib.Path, folder) -> 
 
 
 def point_results(merged: Results, point, a: int, b: int, folder) -> Results:
-    """The results of members ``a .. b-1`` of ``merged`` as a run of ``point`` alone."""
+    """The results of members ``a .. b-1`` of ``merged`` as a run of ``point`` alone.
+
+    Its cycles done are its own members' (the cycles every one of them finished), so a
+    point is complete even while another point's member of the ensemble lags behind; the
+    per-cycle table is computed from its rows as the runner computes it."""
     rows = merged.rows
     mine = (rows["member"] >= a) & (rows["member"] < b)
     rows = {k: v[mine] for k, v in rows.items()}
     rows["member"] = rows["member"] - a
+    keys = merged.contact_keys[a:b]
+    n_cycles = point.config.protocol.n_cycles
+    done = min(min(sum(leg == DECOMPRESS for _, leg, _ in entries) for entries in keys),
+               n_cycles)
+    complete_rows = {k: v[rows["cycle"] < done] for k, v in rows.items()}
+    table = (cycle_table(complete_rows, keys, p_max=point.config.protocol.p_max) if done
+             else {})
     header = dict(merged.header)
     for key in PER_MEMBER:
         if key in header:
             header[key] = header[key][a:b]
     header.pop("checkpoint", None)  # the checkpoint is the ensemble's
     header.update(config=point.config.to_dict(), inputs=input_digest(point.config),
-                  members=b - a, relaxations=int(rows["status"].size),
+                  members=b - a, cycles_done=done, complete=done >= n_cycles,
+                  relaxations=int(rows["status"].size),
                   not_converged=int(np.sum(rows["status"] != st.CONVERGED)),
                   force_evaluations=int(np.sum(rows["iterations"])),
                   warnings=_own_warnings(header.get("warnings", []), a, b),
@@ -159,9 +172,7 @@ def point_results(merged: Results, point, a: int, b: int, folder) -> Results:
                              ensemble=f"../{ENSEMBLES}/{pathlib.Path(folder).name}",
                              note=f"members {a} .. {b - 1} of the merged ensemble, which "
                              f"holds the checkpoint: rerun `jaxgran sweep` to resume"))
-    return Results(header=header, rows=rows,
-                   table={k: np.asarray(v)[a:b] for k, v in merged.table.items()},
-                   contact_keys=merged.contact_keys[a:b], checkpoint=None)
+    return Results(header=header, rows=rows, table=table, contact_keys=keys, checkpoint=None)
 
 
 def _own_warnings(warnings: list, a: int, b: int) -> list:
