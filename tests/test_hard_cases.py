@@ -662,3 +662,24 @@ def test_a_cell_list_that_overflows_is_regrown_and_finds_every_contact(scenes):
     r = system.particles.radius
     np.testing.assert_array_equal(_list_contacts(result.state, r),
                                   _all_pair_contacts(result.state.position, r))
+
+
+@pytest.mark.integration
+def test_a_run_whose_overlaps_outgrow_its_time_step_stops_saved_naming_the_keys(tmp_path):
+    """FIRE at the whole bound of [relax].overlap = 0.03: the start passes (overlaps below
+    0.03), the compression to P_max = 100 makes them larger; the run stops at the first
+    chunk that measures an overlap where dt exceeds the bound, before any NaN."""
+    (tmp_path / "run.toml").write_text(NAN_RUN.replace('method = "damped"',
+                                                       'method = "fire"'))
+    config = Config.from_toml(tmp_path / "run.toml")
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError) as caught:
+        jg.run(config, out, progress=False, chunk_iterations=500)
+    text = str(caught.value)
+    assert re.match(r"member \d in cycle 1 reached an overlap of 0\.0\d+ small diameters, "
+                    r"where the time step", text)
+    assert "[relax].overlap >=" in text and "finished cycles are saved" in text
+    results = jg.Results.load(out)
+    assert results.header["stopped"] in text
+    reached = float(text.split("an overlap of ")[1].split()[0])
+    assert reached > config.relax.overlap
