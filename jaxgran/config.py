@@ -2,9 +2,10 @@
 
 A run is described by a TOML file with the sections ``[run]``, ``[packing]``, ``[contact]``,
 ``[protocol]``, ``[relax]`` and ``[output]``, and those of the memory protocols
-(:mod:`jaxgran.config_memory`: ``[perturbation]``); every key is optional and documented in
-``docs/config.md`` (and in the attribute lists below). An unknown section or key, or an
-invalid value, raises :class:`ConfigError` naming it, before anything is computed.
+(:mod:`jaxgran.config_memory`: ``[perturbation]``, ``[readout]``); every key is optional
+and documented in ``docs/config.md`` (and in the attribute lists below). An unknown
+section or key, or an invalid value, raises :class:`ConfigError` naming it, before
+anything is computed.
 
 Reduced units throughout: length = small-disk diameter, mass = disk mass, time =
 sqrt(mass / k_n') for the Hooke law. Pressures are the 2D mean normal stress

@@ -1,4 +1,4 @@
-"""The TOML sections of the memory protocols (issue 14): ``[perturbation]`` and others.
+"""The TOML sections of the memory protocols (issue 14): ``[perturbation]``, ``[readout]``.
 
 Each is a frozen dataclass validated once, as the sections of :mod:`jaxgran.config`, which
 registers them in its ``_SECTIONS`` (add a new section there too). Reduced units: length
