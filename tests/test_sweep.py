@@ -254,7 +254,9 @@ def test_summary_fits_every_point_and_uses_a_measured_a_inf(tmp_path):
         _fake_results(*_laws(rng, 1e-4, 1e-3, theta), point.name).save(out / point.name)
     # a perturbed companion for mu = 0.3: flat A_n at the true A_inf
     flat = 1e-4 * rng.lognormal(0, 0.02, (4, 8))
-    _fake_results(flat, flat * np.nan, flat, "companion").save(out / "mu=0.3" / "perturbed")
+    companion = _fake_results(flat, flat * np.nan, flat, "companion")
+    companion.header["config"]["perturbation"]["from_cycle"] = 1  # perturbed from cycle 1
+    companion.save(out / "mu=0.3" / "perturbed")
     summary = summarize(sweep, out, n_boot=50)
     free, measured, missing = summary["points"]
     assert missing == dict(point="mu=1", missing=True)

@@ -6,7 +6,8 @@ standard deviation over bootstrap resamples of the members):
 * θ, B and A_∞ of A_n = A_∞ + B n^−θ: the free three-parameter fit, or, when the point has
   a perturbed companion run in ``DIR/<point>/perturbed/`` (the acoustic perturbation of
   issue 14, which forces the packing to its asymptotic state), A_∞ measured as the mean
-  A_n of that run and B, θ fitted to A_n − A_∞ with it held fixed;
+  A_n of its perturbed cycles and B, θ fitted to A_n − A_∞ with it held fixed
+  (:mod:`jaxgran.analysis.asymptote`);
 * b and a of X_n = a n^−b;
 * the S_n plateau: S_n averaged over the last half of the cycles (n >= 2) per member, then
   over members.
@@ -25,7 +26,7 @@ import pathlib
 
 import numpy as np
 
-from jaxgran.analysis.fit import bootstrap_power_law
+from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf, regular_area
 from jaxgran.analysis.report import analyze
 from jaxgran.results import Results
 
@@ -69,11 +70,11 @@ def point_summary(name: str, results: Results, companion, *, n_min=1, n_boot=200
     row = dict(point=name, members=results.members, n=results.header.get("n"),
                cycles=len(per["n"]), not_converged=results.header.get("not_converged"),
                A_inf_source="free fit")
-    measured = measured_a_inf(companion)
+    measured = companion_a_inf(companion)
     if measured is not None:
-        row.update(A_inf=measured[0], A_inf_err=measured[1],
+        row.update(A_inf=measured["a_inf"], A_inf_err=measured["sem"],
                    A_inf_source=f"measured ({companion})")
-        area = fixed_offset_fit(results.table["area"], measured[0], n_min=n_min,
+        area = fixed_offset_fit(regular_area(results), measured, n_min=n_min,
                                 n_boot=n_boot, seed=seed)
     else:
         row.update(A_inf=_ok(area, "offset"), A_inf_err=_ok(area, "offset_err"))
@@ -92,38 +93,32 @@ def point_summary(name: str, results: Results, companion, *, n_min=1, n_boot=200
     return row
 
 
-def measured_a_inf(companion) -> tuple[float, float] | None:
-    """A_inf from a perturbed companion run: the mean over members of each member's mean
-    A_n, ± the standard error over members; None when there is no companion.
+def companion_a_inf(companion) -> dict | None:
+    """The measured A_inf of a point's perturbed companion run
+    (:func:`jaxgran.analysis.asymptote.measured_a_inf`: the mean A_n of its perturbed
+    cycles, ± the standard error over members); None when there is none.
 
-    This is the hook for the acoustic perturbation (issue 14, part 1): once its protocol
-    runs, ``jaxgran run PERTURBED.toml --out DIR/<point>/perturbed`` gives a point its
-    measured A_inf."""
+    This is the sweep's hook for the acoustic perturbation (issue 14, part 1):
+    ``jaxgran run PERTURBED.toml --out DIR/<point>/perturbed``, with ``[perturbation]``
+    from cycle 1 on the point's configuration, gives the point its measured A_inf."""
     companion = pathlib.Path(companion)
     if not (companion / "results.npz").exists():
         return None
-    area = np.asarray(Results.load(companion).table["area"], float)
-    per_member = np.nanmean(area, axis=1)
-    per_member = per_member[np.isfinite(per_member)]
-    if per_member.size == 0:
-        return None
-    err = per_member.std(ddof=1) / math.sqrt(per_member.size) if per_member.size > 1 else math.nan
-    return float(per_member.mean()), float(err)
+    return measured_a_inf(Results.load(companion))
 
 
-def fixed_offset_fit(area, a_inf: float, *, n_min=1, n_boot=200, seed=0) -> dict:
-    """B and θ of A_n − A_inf = B n^−θ with the measured A_inf held fixed (bootstrap over
-    members), in the keys of :func:`jaxgran.analysis.report.analyze`'s fits."""
-    area = np.asarray(area, float)
-    n = np.arange(1, area.shape[1] + 1)
+def fixed_offset_fit(area, measured: dict, *, n_min=1, n_boot=200, seed=0) -> dict:
+    """B and θ of A_n − A_inf = B n^−θ with the measured A_inf held fixed
+    (:func:`jaxgran.analysis.asymptote.fit_with_a_inf`, bootstrap over members), in the
+    keys of :func:`jaxgran.analysis.report.analyze`'s fits."""
     try:
-        boot = bootstrap_power_law(n, area - a_inf, offset=False, n_boot=n_boot, seed=seed,
-                                   n_min=n_min)
+        boot, _ = fit_with_a_inf(area, measured["a_inf"], measured["sem"], n_min=n_min,
+                                 n_boot=n_boot, seed=seed)
     except ValueError as err:
         return dict(ok=False, reason=str(err))
     return dict(ok=bool(boot.fit.converged), exponent=boot.fit.exponent,
                 exponent_err=boot.exponent_std, amplitude=boot.fit.amplitude,
-                amplitude_err=boot.amplitude_std, offset=a_inf, note=boot.note,
+                amplitude_err=boot.amplitude_std, offset=measured["a_inf"], note=boot.note,
                 reason=boot.fit.message)
 
 
