@@ -574,10 +574,6 @@ def test_training_run_with_a_list_that_overflows_equals_an_ample_one(trained):
 
 
 @pytest.mark.integration
-@pytest.mark.xfail(strict=True, raises=AttributeError,
-                   reason="replay is broken at HEAD: protocol.step.SingleStep has no "
-                   "'pressure' field, which inflight._observe now reads (the defect-13 seam "
-                   "change); reported to the lead")
 def test_replay_with_a_list_that_overflows_retraces_the_run(trained):
     from jaxgran.gradients.forward import Path, run_replay
 

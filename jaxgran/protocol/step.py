@@ -50,6 +50,9 @@ class SingleStep:
 
     axis: int = 0
     affine: bool = False
+    # the step accepts whatever it relaxes to: its observation's P decides nothing (a
+    # replay reports the run's own definition, ``gradients.forward.replay``)
+    pressure: str = "pairs"
 
     def init(self, params, first_cycle):
         return jnp.zeros((), jnp.int32), params
