@@ -77,7 +77,14 @@ def test_relative_packing_files_resolve_next_to_the_toml(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(p.name for p in (ROOT / "experiments").glob("*.toml")))
 def test_every_preset_is_valid(name):
-    cfg = Config.from_toml(ROOT / "experiments" / name)
+    path = ROOT / "experiments" / name
+    if "[sweep]" in path.read_text():  # a sweep file: every point's run is validated
+        from jaxgran.sweep import load_sweep
+
+        points = load_sweep(path).points
+        assert points and all(pt.config.protocol.n_cycles >= 1 for pt in points)
+        return
+    cfg = Config.from_toml(path)
     assert cfg.protocol.n_cycles >= 1
 
 
