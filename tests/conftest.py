@@ -105,3 +105,26 @@ def trained_run(tmp_path_factory) -> TrainedRun:
 
     folder = tmp_path_factory.mktemp("trained_run")
     return TrainedRun(folder, TINY_RUN, run(TINY_RUN, folder, progress=False))
+
+
+def interrupted_run(monkeypatch, config, out, stop, **kwargs):
+    """Run ``config`` into ``out`` with a checkpoint after every chunk and a Ctrl-C right
+    after the first save for which ``stop(results, saves_so_far)`` is true, as a user's
+    interruption; returns when the run has stopped (the saved file is then in ``out``)."""
+    import jaxgran.runner as runner_module
+    from jaxgran.results import Results
+
+    monkeypatch.setattr(runner_module, "SAVE_EVERY_S", 0.0)
+    real, calls = Results.save, []
+
+    def save_then_stop(self, path):
+        written = real(self, path)
+        calls.append(self.cycles_done)
+        if stop(self, len(calls)):
+            raise KeyboardInterrupt
+        return written
+
+    monkeypatch.setattr(Results, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        runner_module.run(config, out, progress=False, **kwargs)
+    monkeypatch.setattr(Results, "save", real)

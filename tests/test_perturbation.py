@@ -15,6 +15,8 @@ from jaxgran.protocol.seam import Observation
 from jaxgran.results import Results
 from jaxgran.runner import run
 
+from conftest import interrupted_run
+
 
 def _one(tree):
     return jax.tree_util.tree_map(lambda a: a[0], tree)
@@ -140,23 +142,10 @@ def test_kicks_only_in_the_perturbed_cycles(perturbed):
 
 @pytest.mark.integration  # two small training runs, ~1 min each
 def test_a_perturbed_run_resumes_with_the_same_kicks(perturbed, tmp_path, monkeypatch):
-    import jaxgran.runner as runner_module
-
     _, whole = perturbed
-    monkeypatch.setattr(runner_module, "SAVE_EVERY_S", 0.0)
-    real, calls = Results.save, []
-
-    def save_then_stop(self, path):
-        written = real(self, path)
-        calls.append(self.cycles_done)
-        if self.cycles_done == 1 and len(calls) >= 3:  # inside the perturbed cycle
-            raise KeyboardInterrupt
-        return written
-
-    monkeypatch.setattr(Results, "save", save_then_stop)
-    with pytest.raises(KeyboardInterrupt):
-        run(SMALL, tmp_path, progress=False, chunk_iterations=400)
-    monkeypatch.setattr(Results, "save", real)
+    interrupted_run(monkeypatch, SMALL, tmp_path,  # inside the perturbed cycle
+                    lambda results, saves: results.cycles_done == 1 and saves >= 3,
+                    chunk_iterations=400)
     saved = Results.load(tmp_path)
     assert saved.cycles_done == 1 and np.any(saved.rows["kick_energy"] > 0)
     resumed = run(SMALL, tmp_path, progress=False, chunk_iterations=400)

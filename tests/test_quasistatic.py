@@ -202,7 +202,7 @@ def test_implicit_and_tangent_hold_the_same_contacts_sliding(sliding_path):
     def p_of(params):
         _, forces = equilibrium(model, dataclasses.replace(step_system, params=params),
                                 relaxed, polish=2)
-        return jg.pressure(forces.stress)
+        return jg.pressure(forces.pair_stress)  # the tangent's P: the seed's, disk-disk
 
     with pytest.warns(RuntimeWarning, match=rf"{int(edges.near_limit)} contact\(s\) within "
                                             r"0.001 of their Coulomb limit"):

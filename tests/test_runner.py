@@ -13,7 +13,7 @@ from jaxgran.io.configuration import read_extxyz
 from jaxgran.results import Results
 from jaxgran.runner import run
 
-from conftest import TINY_RUN
+from conftest import TINY_RUN, interrupted_run
 
 TINY = TINY_RUN  # 2 x 40 disks, 2 cycles to P_max = 10 (conftest)
 
@@ -92,23 +92,9 @@ def test_resume_after_any_chunk_is_bit_identical(straight, tmp_path, monkeypatch
     """Interrupted right after the third checkpoint (chunks of 300 iterations, a
     checkpoint after every chunk), resumed: every row and the table equal the
     uninterrupted run's (chunks of 4000) bit for bit."""
-    import jaxgran.runner as runner_module
-
     _, whole = straight
-    monkeypatch.setattr(runner_module, "SAVE_EVERY_S", 0.0)
-    real, calls = Results.save, []
-
-    def save_then_stop(self, path):
-        written = real(self, path)
-        calls.append(self.cycles_done)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return written
-
-    monkeypatch.setattr(Results, "save", save_then_stop)
-    with pytest.raises(KeyboardInterrupt):
-        run(TINY, tmp_path, progress=False, chunk_iterations=300)
-    monkeypatch.setattr(Results, "save", real)
+    interrupted_run(monkeypatch, TINY, tmp_path, lambda results, saves: saves == 3,
+                    chunk_iterations=300)
     assert Results.load(tmp_path).cycles_done < 2
     resumed = run(TINY, tmp_path, progress=False, chunk_iterations=300)
     assert resumed.header["resumed"]
