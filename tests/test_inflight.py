@@ -168,9 +168,13 @@ def test_overflow_is_reallocated_and_replayed_exactly():
     assert max(seen) > cap  # it did overflow and grow
     for m in (0, 1):
         a, b = ample["member"] == m, rows["member"] == m
+        # The same path to round-off. A list of another capacity sums the disk-disk stress
+        # (the seed's P, issue 15 defect 13) over another number of slots, which rounds
+        # differently: 6e-14 at P = 6.6e-3 (P_max = 10), so P is compared to 1e-12 P_max.
         for key in ("phi", "pressure", "slip", "iterations", "contacts"):
-            np.testing.assert_allclose(rows[key][b], ample[key][a], rtol=1e-12, atol=1e-14,
-                                       err_msg=key)
+            np.testing.assert_allclose(rows[key][b], ample[key][a], rtol=1e-12,
+                                       atol=1e-12 * loading.p_max if key == "pressure"
+                                       else 1e-14, err_msg=key)
 
 
 @pytest.mark.integration  # a chunked reference run, ~35 s
