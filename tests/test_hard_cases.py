@@ -461,13 +461,18 @@ def test_relaxation_with_a_list_that_overflows_equals_an_ample_one(scenes, metho
                                   _all_pair_contacts(tight.state.position, r))
 
 
+def _moving(model, system, state):
+    """``state`` with random velocities (seed 0) and an MD step far inside the bound."""
+    moving = dataclasses.replace(state, velocity=jnp.asarray(
+        np.random.default_rng(0).normal(0, 0.5, state.position.shape)))
+    return moving, 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.2)
+
+
 @pytest.mark.integration
 def test_md_with_a_list_that_overflows_equals_an_ample_one(scenes):
     finals = []
     for model, fns, system, state in scenes:
-        moving = dataclasses.replace(state, velocity=jnp.asarray(
-            np.random.default_rng(0).normal(0, 0.5, state.position.shape)))
-        dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.2)
+        moving, dt = _moving(model, system, state)
         final, _ = jg.simulate(model, fns, system, moving, 400, dt=dt, record_every=100,
                                overlap=0.2)
         finals.append((state, final))
@@ -511,9 +516,7 @@ def test_rollout_with_a_list_sized_past_its_overflow_equals_an_ample_one(scenes)
 
     finals = []
     for model, fns, system, state in scenes:
-        moving = dataclasses.replace(state, velocity=jnp.asarray(
-            np.random.default_rng(0).normal(0, 0.5, state.position.shape)))
-        dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.2)
+        moving, dt = _moving(model, system, state)
         sized = with_room(model, fns, system, moving, dt, 400)
         final, _ = jax.jit(lambda s, fns=fns, system=system, model=model, dt=dt: rollout(
             model, fns, system, s, dt, 400))(sized)
