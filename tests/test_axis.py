@@ -46,11 +46,14 @@ def test_training_along_y_is_training_the_transpose_along_x(both_axes):
     np.testing.assert_array_equal(x.rows["member"], y.rows["member"])
     np.testing.assert_array_equal(x.rows["leg"], y.rows["leg"])
     assert x.rows["pressure"].size > 10 and np.max(x.rows["pressure"]) >= 10.0
-    np.testing.assert_allclose(y.rows["pressure"], x.rows["pressure"], rtol=1e-9, atol=1e-12)
+    # round-off relative to the scale P_max, not to each P: near P = 0 a pressure is a small
+    # difference of large contact forces (CI measured 8e-12 at P = 3.9e-6, 2e-6 relative)
+    scale = 1e-10 * 10.0
+    np.testing.assert_allclose(y.rows["pressure"], x.rows["pressure"], rtol=1e-9, atol=scale)
     np.testing.assert_allclose(y.rows["phi"], x.rows["phi"], rtol=1e-12)
     # sigma' = S sigma S^T with S the swap of x and y: both indices reversed
     np.testing.assert_allclose(y.rows["stress"], x.rows["stress"][:, ::-1, ::-1],
-                               rtol=1e-9, atol=1e-12)
+                               rtol=1e-9, atol=scale)
     # uniaxial loading makes the stress anisotropic, so the transpose is seen; had the
     # axis been ignored, the y run would have compressed the long side of its box
     loaded = x.rows["pressure"] > 1.0
