@@ -49,7 +49,7 @@ _EXPORTS = {
                     "jaxgran.integrate"),
     **dict.fromkeys(["PairList", "PairListFns"], "jaxgran.neighbors"),
     **dict.fromkeys(["Packing", "bidisperse_radii", "pair_list_fns", "polydisperse_radii",
-                     "random_packing"], "jaxgran.packing"),
+                     "random_packing", "random_packings"], "jaxgran.packing"),
     **dict.fromkeys(["Particles", "make_particles"], "jaxgran.particles"),
     **dict.fromkeys(["DampedConfig", "FireConfig", "RelaxResult", "Tolerance",
                      "damped_relax", "fire_relax"], "jaxgran.relax"),

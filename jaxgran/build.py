@@ -16,7 +16,7 @@ import numpy as np
 from jaxgran.config import Config
 from jaxgran.contact import ContactModel, contact_params
 from jaxgran.integrate import critical_time_step
-from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, random_packing
+from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, random_packings
 from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
 from jaxgran.protocol.ensemble import prepare_ensemble, stack
@@ -98,9 +98,9 @@ def build_packings(config: Config) -> list[Packing]:
 
         packings = [load_packing(f) for f in pk.files]
     else:
-        packings = [random_packing(pk.n, phi=pk.phi, aspect=pk.aspect,
-                                   seed=config.run.seed + k, radius=packing_radii(config))
-                    for k in range(config.run.members)]
+        seeds = [config.run.seed + k for k in range(config.run.members)]
+        packings = random_packings(pk.n, seeds, phi=pk.phi, aspect=pk.aspect,
+                                   radius=packing_radii(config))
     # a readout run: one member per packing and n, member k * len(after_cycles) + j
     return readout_members(config.readout, packings) if config.readout.enabled else packings
 

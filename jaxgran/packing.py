@@ -16,7 +16,7 @@ import numpy as np
 
 from jaxgran.contact import ContactModel, contact_params
 from jaxgran.integrate import critical_time_step, initial_state
-from jaxgran.neighbors import PairListFns
+from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.particles import Particles, make_particles
 from jaxgran.relax import FireConfig, Tolerance
 from jaxgran.state import System
@@ -106,17 +106,48 @@ def random_packing(n: int, *, phi: float = 0.78, aspect: float = SEED_ASPECT,
     Returns:
       A :class:`Packing`; below jamming (phi < ~0.84) its disks barely touch.
     """
+    return random_packings(n, [seed], phi=phi, aspect=aspect, size_ratio=size_ratio,
+                           radius=radius, max_steps=max_steps)[0]
+
+
+def random_packings(n: int, seeds, *, phi: float = 0.78, aspect: float = SEED_ASPECT,
+                    size_ratio: float = 1.4, radius=None,
+                    max_steps: int = 100_000) -> list[Packing]:
+    """:func:`random_packing` of each of ``seeds``, made one after another with shared
+    buffer sizes.
+
+    Each packing's overlap removal runs with pair-list buffers at least as large as every
+    earlier one needed (with head-room), so the packings of a run share one shape and
+    compile the relaxation once instead of once each (about 7 s a packing at N = 256).
+    Buffer sizes do not change a packing's bits (``tests/test_packing.py``): packing k is
+    the same whatever seeds come before it.
+    """
     if not 0 < phi < 0.95:
         raise ValueError(f"phi={phi!r} must lie in (0, 0.95)")
     if not aspect > 0:
         raise ValueError(f"aspect={aspect!r} must be > 0")
     radius = bidisperse_radii(n, size_ratio) if radius is None else np.asarray(radius, float)
     lengths = box_lengths(radius, phi, aspect)
-    rng = np.random.default_rng(seed)
-    position = rng.uniform(radius[:, None], lengths[None, :] - radius[:, None], (n, 2))
-    position = _remove_overlaps(position, radius, lengths, max_steps)
-    return Packing(position=position, radius=radius, mass=np.ones(n), lo=np.zeros(2),
-                   hi=lengths, seed=seed)
+    packings, room = [], Capacity()
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        position = rng.uniform(radius[:, None], lengths[None, :] - radius[:, None], (n, 2))
+        position, used = _remove_overlaps(position, radius, lengths, max_steps, room)
+        room = _headroom(room, used)
+        packings.append(Packing(position=position, radius=radius, mass=np.ones(n),
+                                lo=np.zeros(2), hi=lengths, seed=seed))
+    return packings
+
+
+def _headroom(room: Capacity, used: Capacity) -> Capacity:
+    """Room for the next packing: ``room`` where it sufficed; where a packing needed more,
+    a quarter more than it used (half more cells, whose occupancy in a random start
+    fluctuates most), so that the packings after it mostly fit at once."""
+    def grow(have, need, factor):
+        return have if need <= have else int(np.ceil(factor * need))
+    return Capacity(pairs=grow(room.pairs, used.pairs, 1.25),
+                    candidates=grow(room.candidates, used.candidates, 1.25),
+                    cells=grow(room.cells, used.cells, 1.5))
 
 
 def box_lengths(radius, phi: float, aspect: float) -> np.ndarray:
@@ -126,7 +157,9 @@ def box_lengths(radius, phi: float, aspect: float) -> np.ndarray:
     return np.array([np.sqrt(area * aspect), np.sqrt(area / aspect)])
 
 
-def _remove_overlaps(position, radius, lengths, max_steps):
+def _remove_overlaps(position, radius, lengths, max_steps, room: Capacity):
+    """Positions with the overlaps relaxed away (frictionless FIRE), and the buffer sizes
+    the relaxation ended with."""
     from jaxgran.engine import relax  # the engine depends on this module's callers only
 
     dtype = jnp.result_type(float)
@@ -137,13 +170,14 @@ def _remove_overlaps(position, radius, lengths, max_steps):
     pair_fns = pair_list_fns(lengths, radius)
     system = System(params, particles, walls)
     pos = jnp.asarray(position, dtype)
-    state = initial_state(model, system, pos, pair_fns.allocate(pos, radius=radius))
+    state = initial_state(model, system, pos, pair_fns.allocate(pos, radius=radius, room=room))
     bound = critical_time_step(model, params, particles, 1.0)
     config = FireConfig(dt_start=0.1 * bound, dt_max=0.5 * bound,
                         tolerance=Tolerance(force_tolerance=1e-3, absolute_force=1e-4,
                                             energy_floor=1e-8, max_steps=max_steps))
     result = relax(model, pair_fns, config, system, state, overlap=1.0)
-    return np.asarray(result.state.position, float)
+    return (np.asarray(result.state.position, float),
+            PairListFns.capacity(result.state.pairs))
 
 
 def pair_list_fns(lengths, radius, *, skin: float = 0.1, mode: str = "skin",
