@@ -110,6 +110,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    args.argv = ["jaxgran", *(sys.argv[1:] if argv is None else argv)]
     if args.command is None:
         parser.print_help()
         return 2
@@ -138,11 +139,20 @@ def _run(args) -> int:
         config = config.replace(protocol={"n_cycles": args.cycles})
     if config.readout.enabled:
         return _run_readout(args, config)
-    from jaxgran.runner import check_inputs, run
+    from jaxgran.runner import check_inputs
 
     with warnings.catch_warnings():  # refusals before the banner; run() gives the warnings
         warnings.simplefilter("ignore")
         check_inputs(config, args.out, resume=not args.no_resume)
+    from jaxgran.runlog import run_log
+
+    with run_log(args.out, config, args.argv):  # the terminal's lines also in DIR/run.log
+        return _run_logged(args, config)
+
+
+def _run_logged(args, config) -> int:
+    from jaxgran.runner import run
+
     print(f"jaxgran run {args.config} -> {args.out}: {config.members} x {config.packing.n} "
           f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
           f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)

@@ -78,3 +78,14 @@ class Progress:
             self.stream.write(f"{prefix}cycle {n}/{self.n_cycles} done in "
                               f"{_clock(self.cycle_times[-1])}: {summary}\n")
             self.stream.flush()
+
+
+def building_message(config, *, given: bool) -> str:
+    """The line that says what a run's silent first minute is spent on (``given``: the
+    packings were handed in or read from files, not made)."""
+    if given:
+        made = f"{config.members} packings given"
+    else:
+        made = (f"making {config.members} random packings of {config.packing.n} disks "
+                f"(FIRE overlap removal; the first compiles it)")
+    return f"building the run: {made}, then the pair lists and the starting state\n"

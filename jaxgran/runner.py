@@ -15,6 +15,7 @@ import datetime
 import os
 import pathlib
 import platform
+import sys
 import time
 import warnings
 
@@ -32,7 +33,7 @@ from jaxgran.errors import ConfigError, InputError
 from jaxgran.engine import check_relax_config, relax_time_step, stack_pair_lists
 from jaxgran.engine import time_step_bound
 from jaxgran.neighbors import Capacity, PairListFns
-from jaxgran.progress import Progress
+from jaxgran.progress import Progress, building_message
 from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, member_error, member_overlaps, progress_info
 from jaxgran.protocol.cycle import warn_flags
@@ -86,6 +87,8 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
         return previous
     t0 = time.time()
+    say = (stream or sys.stderr).write if progress else (lambda text: None)
+    say(building_message(config, given=packings is not None))
     r = build(config, packings, member_params=member_params)
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
@@ -122,6 +125,8 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
                      enabled=progress)
     if previous is not None and progress:
         shown.stream.write(f"resuming {out} after cycle {first}\n")
+    say(f"built in {time.time() - t0:.0f} s; compiling the training loop (the first "
+        f"progress line follows its first chunk)\n")
     snapshots = out / "snapshots" if (out is not None and config.output.snapshots) else None
     if snapshots is not None and previous is None:
         for old in snapshots.glob("member_*.xyz"):  # a fresh run starts fresh snapshots

@@ -1,0 +1,48 @@
+"""``DIR/run.log``: the terminal's lines of ``jaxgran run``, and the configuration."""
+
+import tomllib
+
+import pytest
+
+from conftest import TINY_RUN
+from jaxgran.cli import main
+from jaxgran.errors import ConfigError
+from jaxgran.runlog import run_log, toml_text
+
+
+def _blocks(log: str) -> list[str]:
+    return [b for b in log.split("=== ") if b]
+
+
+def test_a_run_and_its_resume_each_leave_a_block_with_the_configuration(tmp_path, capsys):
+    toml = tmp_path / "tiny.toml"
+    toml.write_text(toml_text(TINY_RUN.to_dict()))
+    out = tmp_path / "out"
+    assert main(["run", str(toml), "--out", str(out), "--cycles", "1"]) == 0
+    assert main(["run", str(toml), "--out", str(out)]) == 0  # resumed to 2 cycles
+    shown = capsys.readouterr()
+    log = (out / "run.log").read_text()
+    first, second = _blocks(log)
+    for block, cycles in ((first, 1), (second, 2)):
+        assert "--out" in block.splitlines()[0]
+        config = tomllib.loads(block.split("\n", 2)[2].split("\njaxgran run ")[0])
+        assert config["protocol"]["n_cycles"] == cycles
+        assert config["packing"] == {k: v for k, v in TINY_RUN.to_dict()["packing"].items()
+                                     if v is not None}
+        assert "done: " in block and "fit A_n" in block   # stderr and stdout both
+    assert "cycle 1/1 done in" in first and "resuming" not in first
+    assert "resuming" in second and "cycle 2/2 done in" in second
+    # what the terminal showed is in the log, line for line
+    for line in (shown.err + shown.out).splitlines():
+        assert line in log, line
+
+
+def test_the_error_that_ends_a_command_is_the_last_line(tmp_path):
+    with pytest.raises(ConfigError):
+        with run_log(tmp_path, TINY_RUN, ["jaxgran", "run", "x.toml"]):
+            print("working")
+            raise ConfigError("[relax].dt = 2 is above the bound: lower it")
+    lines = (tmp_path / "run.log").read_text().splitlines()
+    assert "working" in lines
+    assert lines[-1] == ("stopped: ConfigError: [relax].dt = 2 is above the bound: "
+                         "lower it")
