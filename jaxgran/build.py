@@ -116,7 +116,10 @@ def packing_radii(config: Config) -> np.ndarray:
 def build_model(config: Config):
     """``(model, params)`` of the ``[contact]`` section in the run's precision."""
     c = config.contact
-    model = ContactModel(normal=c.normal, friction=c.friction)
+    lammps = c.convention == "lammps"
+    model = ContactModel(normal=c.normal, friction=c.friction,
+                         contact_point="lammps" if lammps else "midpoint",
+                         history_update="endpoint" if lammps else "midpoint")
     params = contact_params(k_n=c.k_n, k_t=c.k_t if c.friction else 0.0, gamma_n=c.gamma_n,
                             gamma_t=c.gamma_t if c.friction else 0.0, mu=c.mu,
                             mu_wall=c.mu_wall, reset_ratio=c.reset_ratio,

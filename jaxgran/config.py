@@ -124,6 +124,11 @@ class ContactSection:
       mu_wall: disk–wall friction coefficient.
       reset_ratio: after a slip the tangential force is reset to ``reset_ratio * mu F_n``
         (the seed: 0.8; LAMMPS: 1).
+      convention: the contact geometry. ``"seed"``: the SI verbatim (lever arms |r_ij|/2 to
+        the midpoint, history advanced at the step's midpoint: second order, energy
+        conserving); ``"lammps"``: LAMMPS GRANULAR's (arms R_i, R_j for the velocity and
+        R - delta/2 for the torque, history at the step's end), to compare with LAMMPS.
+        See :class:`jaxgran.contact.ContactModel`.
     """
 
     normal: str = "hertz"
@@ -135,10 +140,13 @@ class ContactSection:
     mu: float = 0.1
     mu_wall: float = 0.0
     reset_ratio: float = 0.8
+    convention: str = "seed"
 
     def validate(self):
         check(self.normal in ("hertz", "hooke"), "[contact].normal", self.normal,
               'must be "hertz" or "hooke"')
+        check(self.convention in ("seed", "lammps"), "[contact].convention",
+              self.convention, 'must be "seed" (the SI\'s) or "lammps" (LAMMPS GRANULAR\'s)')
         check(isinstance(self.friction, bool), "[contact].friction", self.friction,
               "must be true or false")
         for name in ("k_n", "k_t", "gamma_n", "gamma_t", "mu", "mu_wall"):

@@ -38,6 +38,7 @@ def test_toml_values_are_read(tmp_path):
     ("[packing]\nphi = 0.9\n", r"\[packing\]\.phi.*loose"),
     ("[protocol]\naffine = 1\n", r"\[protocol\]\.affine.*true or false"),
     ("[contact]\nreset_ratio = 1.5\n", r"\[contact\]\.reset_ratio"),
+    ("[contact]\nconvention = \"LAMMPS\"\n", r"\[contact\]\.convention.*\"lammps\""),
     ("[run]\nmembers = 2.5\n", r"\[run\]\.members"),
 ])
 def test_bad_input_is_an_error_naming_the_key(tmp_path, text, named):
@@ -54,6 +55,16 @@ def test_missing_and_malformed_files(tmp_path):
     bad.write_text("[run\nmembers = 2\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         Config.from_toml(bad)
+
+
+def test_the_contact_convention_reaches_the_model():
+    from jaxgran.build import build_model
+
+    seed, _ = build_model(Config())
+    lammps, _ = build_model(Config().replace(contact={"convention": "lammps"}))
+    assert (seed.contact_point, seed.history_update) == ("midpoint", "midpoint")
+    assert (lammps.contact_point, lammps.history_update) == ("lammps", "endpoint")
+    assert (lammps.normal, lammps.friction) == (seed.normal, seed.friction)
 
 
 def test_replace_validates():
