@@ -7,6 +7,7 @@ from its input with larger buffers, so no contact is ever dropped.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import warnings
 
@@ -17,6 +18,7 @@ import numpy as np
 from jaxgran._dataclass import replace
 from jaxgran.checks import pair_list_overlap
 from jaxgran.contact import ContactModel
+from jaxgran.forces import ForceResult
 from jaxgran.integrate import check_time_step, critical_time_step, verlet_step
 from jaxgran.neighbors import Capacity, PairList, PairListFns
 from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one
@@ -171,38 +173,54 @@ def stack_pair_lists(pair_fns: PairListFns, positions, lists) -> PairList:
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled_chunk(model, pair_fns, dt, global_damping, steps):
-    def chunk(system, state):
+def _compiled_chunk(model, pair_fns, steps: int, record: tuple):
+    def chunk(system, state, dt, global_damping):
         def body(s, _):
             s, result = verlet_step(model, pair_fns, system, s, dt, global_damping)
-            return s, result.slip_energy
-        state, _ = jax.lax.scan(body, state, None, length=steps)
-        return state
+            return s, {name: getattr(result, name) for name in record}
+        return jax.lax.scan(body, state, None, length=steps)
     return jax.jit(chunk)
 
 
 def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: State,
              n_steps: int, *, dt: float, global_damping: float = 0.0,
-             record_every: int | None = None, overlap: float = 1e-2):
+             record_every: int | None = None, overlap: float = 1e-2, record=()):
     """Run ``n_steps`` of velocity Verlet, recording a snapshot every ``record_every``.
 
     Each chunk of ``record_every`` steps is one compiled ``lax.scan``; a chunk whose list
     overflowed is redone from its start with a larger list.
 
+    Args:
+      record: names of :class:`~jaxgran.forces.ForceResult` fields to keep at every step
+        (e.g. ``("num_contacts", "num_sliding", "slip_energy", "wall_force")``), from the
+        force evaluation that ends the step.
+
     Returns:
       ``(final_state, snapshots)`` where snapshots is a list of states (host copies), the
-      first being the input state.
+      first being the input state; with ``record``, ``(final_state, snapshots, recorded)``
+      where ``recorded[name]`` (numpy) stacks that field over the ``n_steps`` steps
+      (leading axis). ``pair_history`` is per slot of the list in use at that step; chunks
+      whose lists differ in capacity are padded with zeros to the largest.
     """
     _check_dt(model, system, dt, overlap)
     record_every = record_every or n_steps
     if n_steps % record_every:
         raise ValueError(f"n_steps={n_steps} must be a multiple of record_every={record_every}")
-    fn = _compiled_chunk(model, pair_fns, float(dt), float(global_damping), int(record_every))
-    snapshots = [state]
+    record = tuple(record)
+    fields = [f.name for f in dataclasses.fields(ForceResult)]
+    unknown = [name for name in record if name not in fields]
+    if unknown:
+        raise ValueError(f"simulate(record=...): {unknown} are not ForceResult fields; "
+                         f"choose from {fields}")
+    fn = _compiled_chunk(model, pair_fns, int(record_every), record)
+    dt_leaf = jnp.asarray(dt, state.position.dtype)
+    damping_leaf = jnp.asarray(global_damping, state.position.dtype)
+    snapshots, recorded = [state], {name: [] for name in record}
     for _ in range(n_steps // record_every):
-        new = with_room(
-            lambda s: fn(system, s), state, overflowed=lambda out: bool(out.pairs.overflow),
-            regrow=lambda s, out: replace(s, pairs=pair_fns.grow(s.position, out.pairs,
+        new, steps = with_room(
+            lambda s: fn(system, s, dt_leaf, damping_leaf), state,
+            overflowed=lambda out: bool(out[0].pairs.overflow),
+            regrow=lambda s, out: replace(s, pairs=pair_fns.grow(s.position, out[0].pairs,
                                                                  previous=s.pairs)),
             what="simulate")
         if not bool(jnp.all(jnp.isfinite(new.position)) & jnp.all(jnp.isfinite(new.force))):
@@ -210,4 +228,17 @@ def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: 
                 "position or force", len(snapshots) * record_every, float("nan"), dt))
         state = new
         snapshots.append(state)
-    return state, snapshots
+        for name in record:
+            recorded[name].append(np.asarray(steps[name]))
+    if not record:
+        return state, snapshots
+    return state, snapshots, {name: _stack_chunks(parts) for name, parts in recorded.items()}
+
+
+def _stack_chunks(parts):
+    """Chunks of one recorded field stacked along steps; pair fields of chunks whose lists
+    differ in capacity are padded with zeros to the largest."""
+    width = max(p.shape[1:] for p in parts)
+    padded = [np.pad(p, [(0, 0)] + [(0, w - n) for n, w in zip(p.shape[1:], width)])
+              for p in parts]
+    return np.concatenate(padded, axis=0)

@@ -180,13 +180,33 @@ def _remove_overlaps(position, radius, lengths, max_steps, room: Capacity):
             PairListFns.capacity(result.state.pairs))
 
 
-def pair_list_fns(lengths, radius, *, skin: float = 0.1, mode: str = "skin",
+def pair_list_fns(lengths, radius, *, lo=None, skin: float = 0.1, mode: str = "skin",
                   capacity_multiplier: float = 1.5, pair_headroom: float = 1.2) -> PairListFns:
     """A pair-list factory whose cell-list box covers the walls' initial extent
-    ``[0, L]`` with a margin of one large diameter on every side."""
+    ``[lo, lo + lengths]`` (``lo`` default 0) with a margin of one large diameter on every
+    side: ``pair_list_fns(walls.hi - walls.lo, radius, lo=walls.lo)``."""
     radius = np.asarray(radius, float)
+    lo = np.zeros(2) if lo is None else np.asarray(lo, float)
     margin = 2.0 * radius.max()
     box = tuple(float(x) + 2.0 * margin for x in np.asarray(lengths, float))
-    return PairListFns(box=box, max_diameter=2.0 * float(radius.max()), offset=(margin, margin),
-                       skin=skin, mode=mode, capacity_multiplier=capacity_multiplier,
-                       pair_headroom=pair_headroom)
+    return PairListFns(box=box, max_diameter=2.0 * float(radius.max()),
+                       offset=tuple(float(margin - x) for x in lo), skin=skin, mode=mode,
+                       capacity_multiplier=capacity_multiplier, pair_headroom=pair_headroom)
+
+
+def far_walls(position, radius, *, gap: float = 10.0, dtype=None) -> Walls:
+    """Walls ``gap`` beyond the outermost disks on every side: a scene without walls, for
+    free-particle work such as a two-disk collision (no disk reaches a wall while it moves
+    less than ``gap``). Build its lists with
+    ``pair_list_fns(walls.hi - walls.lo, radius, lo=walls.lo)``.
+
+    Example:
+      >>> walls = far_walls([[0.0, 0.0], [1.2, 0.1]], [0.5, 0.7])
+      >>> [float(x) for x in walls.lo], [float(x) for x in walls.hi]
+      ([-10.5, -10.6], [11.9, 10.8])
+    """
+    position = np.asarray(position, float)
+    radius = np.asarray(radius, float)[:, None]
+    lo = np.min(position - radius, axis=0) - gap
+    hi = np.max(position + radius, axis=0) + gap
+    return make_walls(lo, hi, dtype)

@@ -52,7 +52,7 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
                          f"got N in {sorted(n)} and boxes {sorted(lengths)}")
     dtype = dtype or per_member[0].k_n.dtype
     first = packings[0]
-    pair_fns = pair_list_fns(first.hi - first.lo, first.radius, skin=skin)
+    pair_fns = pair_list_fns(first.hi - first.lo, first.radius, lo=first.lo, skin=skin)
     systems, positions, lists = [], [], []
     for p, own in zip(packings, per_member):
         systems.append(System(own, p.particles(dtype), p.walls(dtype)))
