@@ -51,6 +51,11 @@ UNITS = ("reduced: length = small-disk diameter, mass = disk mass, time = the un
          "makes k_n' (Hooke: force/length; Hertz: force/length^1.5) and gamma_n' numeric; "
          "P = (sigma_xx + sigma_yy) / 2 is a force per length; energies in force x length")
 
+CYCLE_NUMBERING = ("row_cycle counts from 0, as an array index (the starting relaxation "
+                   "and cycle 1 are row_cycle 0); cycle n of the report, the figures and "
+                   "the snapshots' cycle= counts from 1, as the seed's A_n does: "
+                   "n = row_cycle + 1, and column n - 1 of every cycle_* array is cycle n")
+
 
 def recorded_config(header: dict) -> dict:
     """The configuration a results ``header`` records, with :data:`LEGACY_DEFAULTS`

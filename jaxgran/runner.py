@@ -40,7 +40,7 @@ from jaxgran.protocol.cycle import warn_flags
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
 from jaxgran.protocol.drive import start_members
 from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
-from jaxgran.results import FORMAT, UNITS, VERSION, Results
+from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
 SAVE_EVERY_S = 300.0
@@ -358,7 +358,8 @@ def _header(config: Config, packings, relaxation, bound, previous) -> dict:
                  absolute_force=tol.absolute_force, energy_floor=tol.energy_floor,
                  max_steps=tol.max_steps, verlet_bound=bound)
     return dict(
-        format=FORMAT, version=VERSION, units=UNITS, config=config.to_dict(),
+        format=FORMAT, version=VERSION, units=UNITS, cycle_numbering=CYCLE_NUMBERING,
+        config=config.to_dict(),
         pressure=PRESSURE_NOTES[config.protocol.pressure],
         config_file=config.source, inputs=input_digest(config), members=len(packings), n=int(packings[0].radius.size),
         seeds=[p.seed for p in packings], precision=config.run.precision,

@@ -34,6 +34,9 @@ def test_results_file_is_self_describing(straight):
     assert "small-disk diameter" in h["units"] and h["precision"] == "float64"
     for key in ("jaxgran", "jax", "numpy", "python", "relaxation", "cycle_wall_time_s"):
         assert key in h
+    # rows count cycles from 0, the table from 1: the header says so, and they agree
+    assert "n = row_cycle + 1" in h["cycle_numbering"]
+    assert back.rows["cycle"].min() == 0 and back.rows["cycle"].max() + 1 == h["cycles_done"]
     assert h["relaxation"]["dt_max"] < h["relaxation"]["verlet_bound"]
     assert len(h["cycle_wall_time_s"]) == 2
     assert back.table["area"].shape == (2, 2)
