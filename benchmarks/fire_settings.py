@@ -10,7 +10,8 @@ standard errors (a setting only counts if these agree with the default's).
 Settings: the default (FIRE 2.0 constants of Guenole et al. 2020, dt_max = 0.5 of the
 Verlet bound at the ``[relax].overlap``, dt_start = dt_max / 6), larger dt_max (0.7, 0.9
 of the bound: loaded states overlap less than the bound assumes), no ramp (dt_start =
-dt_max), a shorter delay (n_delay = 5) and a weaker mixing start (alpha_start = 0.1).
+dt_max), a shorter delay (n_delay = 5), a weaker mixing start (alpha_start = 0.1) and the
+shorter delay without the ramp.
 
     python benchmarks/fire_settings.py --members 10 --n 256 --cycles 3
 
@@ -41,6 +42,7 @@ SETTINGS = {
     "no ramp": dict(dt_start="dt_max"),
     "n_delay 5": dict(n_delay=5),
     "alpha_start 0.1": dict(alpha_start=0.1),
+    "n_delay 5, no ramp": dict(n_delay=5, dt_start="dt_max"),
 }
 
 
