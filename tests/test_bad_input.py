@@ -105,6 +105,26 @@ def _refused(args, named, via, capsys, folder=None, command="run"):
     return lines[0]
 
 
+# A case marked "cli" runs in this process in the fast tier, and again in a subprocess in
+# the integration tier (a process start costs ~5 s; the code path after it is the same).
+# These few keep their subprocess run in the fast tier, one per kind of input.
+SUBPROCESS_IN_FAST_TIER = {"mu_string", "negative_radius"}
+VIA = ["api", pytest.param("cli", marks=pytest.mark.integration, id="subprocess")]
+
+
+def _tiered(cases):
+    """pytest params of ``(name, via, *rest)`` cases, "cli" ones split as above."""
+    params = []
+    for name, via, *rest in cases:
+        if via == "cli" and name not in SUBPROCESS_IN_FAST_TIER:
+            params.append(pytest.param("api", *rest, id=name))
+            params.append(pytest.param("cli", *rest, id=f"{name}-subprocess",
+                                       marks=pytest.mark.integration))
+        else:
+            params.append(pytest.param(via, *rest, id=name))
+    return params
+
+
 # --------------------------------------------------------------------------------------
 # TOML values and types
 # --------------------------------------------------------------------------------------
@@ -140,7 +160,7 @@ TOML = [
 ]
 
 
-@pytest.mark.parametrize("via, text, named", [c[1:] for c in TOML], ids=[c[0] for c in TOML])
+@pytest.mark.parametrize("via, text, named", _tiered(TOML))
 def test_toml_values_and_types(via, text, named, folder, capsys):
     path = folder[0].parent / "bad.toml"
     path.write_text(text)
@@ -154,8 +174,9 @@ def test_cycles_option_is_validated(folder, capsys):
              "api", capsys, folder)
 
 
-def test_config_path_is_a_folder(folder, capsys):
-    _refused(["run", folder[0].parent, "--out", folder[0]], "is a folder", "cli", capsys,
+@pytest.mark.parametrize("via", VIA)
+def test_config_path_is_a_folder(folder, capsys, via):
+    _refused(["run", folder[0].parent, "--out", folder[0]], "is a folder", via, capsys,
              folder)
 
 
@@ -239,7 +260,7 @@ def _files_toml(folder, *files):
     return path
 
 
-@pytest.mark.parametrize("via, change, named", [c[1:] for c in NPZ], ids=[c[0] for c in NPZ])
+@pytest.mark.parametrize("via, change, named", _tiered(NPZ))
 def test_packing_npz(via, change, named, folder, capsys):
     _npz(folder[0].parent / "p.npz", **change)
     toml = _files_toml(folder, "p.npz", "p.npz")
@@ -290,10 +311,11 @@ def _data(done, folder, name, edit):
     return _files_toml(folder, name, name)
 
 
-def test_lammps_wrong_atom_style(done, folder, capsys):
+@pytest.mark.parametrize("via", VIA)
+def test_lammps_wrong_atom_style(done, folder, capsys, via):
     toml = _data(done, folder, "atomic.data", lambda t: t.replace("Atoms # sphere",
                                                                    "Atoms # atomic"))
-    _refused(["run", toml, "--out", folder[0]], ["atomic.data", "atom_style 'atomic'"], "cli",
+    _refused(["run", toml, "--out", folder[0]], ["atomic.data", "atom_style 'atomic'"], via,
              capsys, folder)
 
 
@@ -385,14 +407,15 @@ def _replace_results(folder, content: bytes):
     return folder[0], _digest(folder[0])
 
 
-def test_results_foreign_npz(done, folder, capsys):
+@pytest.mark.parametrize("via", VIA)
+def test_results_foreign_npz(done, folder, capsys, via):
     import io
 
     buffer = io.BytesIO()
     np.savez(buffer, data=np.arange(3))
     copy = _replace_results(folder, buffer.getvalue())
     _refused(["run", done[0] / "run.toml", "--out", copy[0]], ["results.npz", "no header"],
-             "cli", capsys, copy)
+             via, capsys, copy)
 
 
 def test_results_other_format(done, folder, capsys):
@@ -414,11 +437,12 @@ def test_results_newer_version(done, folder, capsys):
              command="analyze")
 
 
-def test_results_truncated(done, folder, capsys):
+@pytest.mark.parametrize("via", VIA)
+def test_results_truncated(done, folder, capsys, via):
     whole = (folder[0] / "results.npz").read_bytes()
     copy = _replace_results(folder, whole[: len(whole) // 3])
     _refused(["run", done[0] / "run.toml", "--out", copy[0]],
-             ["results.npz", "not a readable jaxgran results file"], "cli", capsys, copy)
+             ["results.npz", "not a readable jaxgran results file"], via, capsys, copy)
 
 
 def test_results_garbage_for_analyze_and_plot(folder, capsys):
@@ -474,7 +498,8 @@ def test_resume_with_changed_keys(done, folder, old, new, named, capsys):
     assert line.count("->") == 1  # only what changed is named
 
 
-def test_resume_with_changed_packing_contents(done, folder, capsys):
+@pytest.mark.parametrize("via", VIA)
+def test_resume_with_changed_packing_contents(done, folder, capsys, via):
     """Replacing one radius of a packing file, same path: refused, naming the file."""
     path = done[0] / "a.npz"
     original = path.read_bytes()
@@ -484,7 +509,7 @@ def test_resume_with_changed_packing_contents(done, folder, capsys):
         arrays["radius"][5] *= 1.01
         np.savez(path, **arrays)
         _refused(["run", done[0] / "run.toml", "--out", folder[0]],
-                 [str(path), "contents", "changed"], "cli", capsys, folder)
+                 [str(path), "contents", "changed"], via, capsys, folder)
     finally:
         path.write_bytes(original)
 

@@ -1,5 +1,7 @@
 """Tangential history: rigid rotation of a contacting pair, erasure on separation, remap."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,6 +20,7 @@ def _pair(dtype, overlap=0.01):
     return particles, walls, params, position
 
 
+@functools.partial(jax.jit, static_argnums=0)  # one compile, not 500 eager evaluations
 def _forces(model, params, particles, walls, position, velocity, omega, history, dt):
     idx = jnp.asarray([[0], [1]])
     return jg.compute_forces(model, params, particles, walls, position, velocity, omega, idx,

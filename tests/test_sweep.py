@@ -162,14 +162,28 @@ def test_a_bad_sweep_file_is_refused_naming_the_key(tmp_path, text, message):
         load_sweep(_write(tmp_path, text))
 
 
-@pytest.mark.parametrize("text, message", [BAD[0], BAD[1], BAD[6]])
-def test_the_cli_refuses_it_in_one_line_with_exit_code_2(tmp_path, text, message):
+# the first in a subprocess (a process start costs ~5 s), the others through the same
+# entry point in this process; all three in subprocesses in the integration tier
+@pytest.mark.parametrize("text, message, via", [
+    (*BAD[0], "subprocess"), (*BAD[1], "main"), (*BAD[6], "main"),
+    pytest.param(*BAD[1], "subprocess", marks=pytest.mark.integration),
+    pytest.param(*BAD[6], "subprocess", marks=pytest.mark.integration)])
+def test_the_cli_refuses_it_in_one_line_with_exit_code_2(tmp_path, text, message, via,
+                                                         capsys):
     path = _write(tmp_path, text)
-    out = subprocess.run([sys.executable, "-m", "jaxgran", "sweep", str(path), "--out",
-                          str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 2
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    args = ["sweep", str(path), "--out", str(tmp_path / "out")]
+    if via == "subprocess":
+        out = subprocess.run([sys.executable, "-m", "jaxgran", *args], capture_output=True,
+                             text=True, timeout=300)
+        code, err = out.returncode, out.stderr
+    else:
+        from jaxgran.cli import main
+
+        capsys.readouterr()
+        code, err = main(args), capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("jaxgran sweep: error: ") and str(path) in lines[0]
     import re
     assert re.search(message, lines[0])
