@@ -173,7 +173,10 @@ class Results:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+            # compressed: the checkpoint's row and turn buffers are mostly empty (10 x 1024
+            # disks: 8.1 MB plain, 2.9 MB compressed, 0.2 s to write), so a long run's file
+            # stays small enough to commit as it grows; np.load reads it the same way
+            np.savez_compressed(fh, **arrays)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

@@ -122,7 +122,7 @@ def test_interrupted_write_leaves_the_previous_file(straight, monkeypatch, tmp_p
     def crash(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(np, "savez", crash)
+    monkeypatch.setattr(np, "savez_compressed", crash)
     with pytest.raises(KeyboardInterrupt):
         results.save(tmp_path)
     assert path.read_bytes() == before
