@@ -170,5 +170,6 @@ def build_relaxation(config: Config, model, params, packings):
                           max_steps=r.max_steps)
     dt = r.dt * bound
     if r.method == "fire":
-        return FireConfig(dt_start=dt / 6, dt_max=dt, tolerance=tolerance), bound
+        return FireConfig(dt_start=dt / r.fire_ramp, dt_max=dt, n_delay=r.fire_delay,
+                          tolerance=tolerance), bound
     return DampedConfig(dt=dt, global_damping=r.global_damping, tolerance=tolerance), bound

@@ -250,6 +250,10 @@ class RelaxSection:
       allow_large_overlaps: run on when the largest overlap at P_max exceeds
         ``jaxgran.checks.MAX_OVERLAP`` (0.05 small diameters), where the Hertz law and the
         time step are no longer to be trusted (false: such a run is refused).
+      fire_delay: FIRE's N_delay, the iterations of positive power before its step may
+        grow (and during which it does not shrink).
+      fire_ramp: FIRE's first step of each relaxation is its largest (``dt``) divided by
+        this; 1 starts at the largest step, with no ramp.
     """
 
     method: str = "fire"
@@ -261,10 +265,16 @@ class RelaxSection:
     max_steps: int = 100_000
     global_damping: float = 1.0
     allow_large_overlaps: bool = False
+    fire_delay: int = 20
+    fire_ramp: float = 6.0
 
     def validate(self):
         check(self.method in ("fire", "damped"), "[relax].method", self.method,
               'must be "fire" or "damped"')
+        check(is_int(self.fire_delay) and self.fire_delay >= 0, "[relax].fire_delay",
+              self.fire_delay, "must be an integer >= 0")
+        check(is_real(self.fire_ramp) and self.fire_ramp >= 1, "[relax].fire_ramp",
+              self.fire_ramp, "must be a number >= 1 (the largest FIRE step over the first)")
         check(is_real(self.dt) and 0 < self.dt <= 1, "[relax].dt", self.dt,
               "must lie in (0, 1] (a fraction of the Verlet bound)")
         check(is_real(self.overlap) and 0 < self.overlap < 0.5, "[relax].overlap",

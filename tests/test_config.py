@@ -39,6 +39,8 @@ def test_toml_values_are_read(tmp_path):
     ("[protocol]\naffine = 1\n", r"\[protocol\]\.affine.*true or false"),
     ("[contact]\nreset_ratio = 1.5\n", r"\[contact\]\.reset_ratio"),
     ("[contact]\nconvention = \"LAMMPS\"\n", r"\[contact\]\.convention.*\"lammps\""),
+    ("[relax]\nfire_delay = 2.5\n", r"\[relax\]\.fire_delay.*integer"),
+    ("[relax]\nfire_ramp = 0.5\n", r"\[relax\]\.fire_ramp.*>= 1"),
     ("[run]\nmembers = 2.5\n", r"\[run\]\.members"),
 ])
 def test_bad_input_is_an_error_naming_the_key(tmp_path, text, named):
@@ -65,6 +67,19 @@ def test_the_contact_convention_reaches_the_model():
     assert (seed.contact_point, seed.history_update) == ("midpoint", "midpoint")
     assert (lammps.contact_point, lammps.history_update) == ("lammps", "endpoint")
     assert (lammps.normal, lammps.friction) == (seed.normal, seed.friction)
+
+
+def test_the_fire_constants_reach_the_relaxation():
+    import jaxgran as jg
+    from jaxgran.build import build_model, build_relaxation
+
+    packings = [jg.random_packing(16, phi=0.7, seed=0)]
+    for relax in ({}, {"fire_delay": 5, "fire_ramp": 1.0}):
+        config = Config().replace(relax=relax)
+        model, params = build_model(config)
+        fire, _ = build_relaxation(config, model, params, packings)
+        assert fire.n_delay == config.relax.fire_delay
+        assert fire.dt_start == fire.dt_max / config.relax.fire_ramp
 
 
 def test_replace_validates():
