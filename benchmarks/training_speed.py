@@ -138,8 +138,9 @@ def main():
     figures = dict(args=vars(args), packing_s=packing_s,
                    jaxgran=jaxgran_part(config, args.cycles))
     j = figures["jaxgran"]
-    print(f"  making the {args.members} starting packings: {packing_s:.1f} s (inside both "
-          f"jaxgran figures below; LAMMPS is handed them)")
+    print(f"  making the {args.members} starting packings: {packing_s:.1f} s, before the "
+          f"timings (LAMMPS is handed them; each jaxgran run below makes them again, with "
+          f"their compilation cached: a fresh process pays up to this much more for cycle 1)")
     print(f"  jaxgran: cycle 1 {j['first_s']:.1f} s (compilation included), cycles "
           f"2-{args.cycles} {j['rest_s']:.1f} s; iterations per relaxation mean "
           f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "
