@@ -1,7 +1,7 @@
 """Test set-up: float64 available (tests pick their dtype explicitly), shared scenes, the
 persistent compilation cache, and one tiny trained run shared by the whole session.
 
-Tiers: ``python -m pytest -m "not integration"`` is the everyday fast tier; tests marked
+Tiers: ``python -m pytest -m "not integration" -n 2`` is the everyday fast tier; tests marked
 ``integration`` (LAMMPS, sharding, dt scans, long relaxations, finite-difference gradient
 checks, the docs examples and notebooks) run as well under plain ``python -m pytest``."""
 
