@@ -1,4 +1,5 @@
-"""A host-side progress display for long training runs (no dependency; stderr)."""
+"""A host-side progress display for long training runs (no dependency; stderr, or a line
+redrawn in place in a Jupyter notebook)."""
 
 from __future__ import annotations
 
@@ -20,16 +21,23 @@ def _clock(seconds: float) -> str:
 class Progress:
     """One status line per quasi-static step: cycle, legs, P, Φ, iterations, time left.
 
-    On a terminal the line is redrawn in place; otherwise (a log file, CI) a line is
-    printed every ``every`` seconds. The time left is the mean time of the finished cycles
-    (the first includes compilation, so early estimates are pessimistic) times the cycles
-    left.
+    On a terminal the line is redrawn in place; in a Jupyter notebook it is one output
+    line updated in place (IPython's display handle); otherwise (a log file, CI) a line is
+    printed every ``every`` seconds. The per-cycle summaries are always printed. The time
+    left is the mean time of the finished cycles (the first includes compilation, so early
+    estimates are pessimistic) times the cycles left.
+
+    Args:
+      display: an object with ``update(text)`` to redraw the line on (default: a notebook's
+        display handle when running in a Jupyter kernel and ``stream`` is the default).
     """
 
     def __init__(self, n_cycles: int, p_max: float, *, first_cycle: int = 0, stream=None,
-                 every: float = 10.0, enabled: bool = True):
+                 every: float = 10.0, enabled: bool = True, display=None):
         self.n_cycles, self.p_max = n_cycles, p_max
         self.first_cycle = first_cycle
+        self.display = display if display is not None else (
+            _notebook_line() if stream is None and enabled else None)
         self.stream = stream or sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every, self.enabled = every, enabled
@@ -48,7 +56,8 @@ class Progress:
         if not self.enabled:
             return
         now = time.time()
-        if not self.tty and now - self._last < self.every:
+        redrawn = self.tty or self.display is not None
+        if now - self._last < (0.5 if redrawn else self.every):
             return
         self._last = now
         target, leg, done = info["target"], info["leg"], info["done"]
@@ -63,6 +72,9 @@ class Progress:
                 f"step {info['step']} its {int(np.max(info['iterations']))} | "
                 f"{_clock(now - self.start)} elapsed"
                 + (f", ~{_clock(left)} left" if left is not None else ""))
+        if self.display is not None:
+            self.display.update(line)
+            return
         if self.tty:
             self.stream.write("\r\033[K" + line)
         else:
@@ -78,6 +90,33 @@ class Progress:
             self.stream.write(f"{prefix}cycle {n}/{self.n_cycles} done in "
                               f"{_clock(self.cycle_times[-1])}: {summary}\n")
             self.stream.flush()
+
+
+class _NotebookLine:
+    """One output line of a notebook cell, redrawn in place."""
+
+    def __init__(self, display, text_type):
+        self._text = text_type
+        self._handle = display(text_type(""), display_id=True)
+
+    def update(self, line: str) -> None:
+        self._handle.update(self._text(line))
+
+
+def _notebook_line():
+    """A :class:`_NotebookLine` when running in a Jupyter kernel, else None."""
+    shell = sys.modules.get("IPython")
+    if shell is None:
+        return None
+    try:
+        from IPython import get_ipython
+        from IPython.display import Pretty, display
+    except ImportError:
+        return None
+    ip = get_ipython()
+    if ip is None or "IPKernelApp" not in getattr(ip, "config", {}):
+        return None
+    return _NotebookLine(display, Pretty)
 
 
 def building_message(config, *, given: bool) -> str:
