@@ -157,7 +157,8 @@ def _run_logged(args, config) -> int:
           f"disks, {config.protocol.n_cycles} cycles to P_max = {config.protocol.p_max:g} "
           f"(reduced units: length = small diameter, mass = disk mass)", file=sys.stderr)
     try:
-        results = run(config, args.out, progress=not args.quiet, resume=not args.no_resume)
+        results = run(config, args.out, progress=not args.quiet, resume=not args.no_resume,
+                      log=False)  # this command logs its own lines (_run)
     except KeyboardInterrupt:
         from jaxgran.results import Results
 

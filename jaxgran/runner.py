@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import os
 import pathlib
 import platform
@@ -41,6 +42,7 @@ from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY
 from jaxgran.protocol.drive import start_members
 from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
 from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
+from jaxgran.runlog import run_log
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 
 SAVE_EVERY_S = 300.0
@@ -53,7 +55,7 @@ PRESSURE_NOTES = {"pairs": "P = (sigma_xx + sigma_yy) / 2 of the disk-disk conta
 
 def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         stream=None, chunk_iterations: int | None = None, packings: list | None = None,
-        member_params: list | None = None) -> Results:
+        member_params: list | None = None, log: bool = True) -> Results:
     """Train the configured ensemble; write ``out/results.npz`` (and snapshots) as it goes.
 
     Args:
@@ -70,6 +72,9 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
         sweep's merged points, :mod:`jaxgran.sweep`): these packings instead of
         ``[packing]``'s, and one contact params set per packing (see
         :func:`jaxgran.build.build`). A resume is then checked against ``config`` only.
+      log: also write what ``sys.stdout`` and ``sys.stderr`` show to ``out/run.log``,
+        after the configuration (:mod:`jaxgran.runlog`; the ``jaxgran run`` command logs
+        its own lines and passes False).
 
     Returns:
       The :class:`~jaxgran.results.Results` (``header["complete"]`` is True).
@@ -86,6 +91,18 @@ def run(config: Config, out=None, *, progress: bool = True, resume: bool = True,
     packings = from_files if packings is None else packings
     if previous is not None and previous.cycles_done >= config.protocol.n_cycles:
         return previous
+    train = functools.partial(_train, config, out, previous, packings, progress=progress,
+                              stream=stream, chunk_iterations=chunk_iterations,
+                              member_params=member_params)
+    if out is None or not log:
+        return train()
+    with run_log(out, config, ["jaxgran.run", config.source or "(a Config)", "->", str(out)]):
+        return train()
+
+
+def _train(config: Config, out, previous, packings, *, progress, stream, chunk_iterations,
+           member_params) -> Results:
+    """:func:`run` after its inputs were checked: build, train, save."""
     t0 = time.time()
     say = (stream or sys.stderr).write if progress else (lambda text: None)
     say(building_message(config, given=packings is not None))

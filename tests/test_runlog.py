@@ -46,3 +46,10 @@ def test_the_error_that_ends_a_command_is_the_last_line(tmp_path):
     assert "working" in lines
     assert lines[-1] == ("stopped: ConfigError: [relax].dt = 2 is above the bound: "
                          "lower it")
+
+
+def test_the_python_api_logs_too(trained_run):
+    log = (trained_run.folder / "run.log").read_text()
+    assert log.startswith("=== ") and "jaxgran.run" in log.splitlines()[0]
+    config = tomllib.loads(log.split("\n", 2)[2].split("\n\n\n")[0] + "\n")
+    assert config["run"]["name"] == trained_run.config.run.name
