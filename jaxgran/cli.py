@@ -118,6 +118,7 @@ def main(argv=None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
+        _persistent_compilation_cache(jax)
     from jaxgran.errors import UserError
 
     try:
@@ -129,6 +130,29 @@ def main(argv=None) -> int:
         message = " ".join(str(err).split())  # one line, whatever the message held
         print(f"jaxgran {args.command}: error: {message}", file=sys.stderr)
         return 2
+
+
+def _persistent_compilation_cache(jax) -> None:
+    """Keep the compiled programs of the command on disk, so that the next run of the
+    same shapes (a resume, another seed, the next preset) skips their compilation: the
+    main job (`experiments/quick.toml`, one cycle) took 124 s cold and 62 s warm.
+
+    The folder is ``$JAXGRAN_CACHE`` (default ``~/.cache/jaxgran/xla``; ``0`` or ``off``
+    turns it off); a ``JAX_COMPILATION_CACHE_DIR`` already set wins. Every program is
+    kept, the small ones too (about 4.5 MB and 860 files for the main job's shapes): a run
+    compiles hundreds of small ones, and loading one is cheaper than compiling it. A cached
+    program is the same program, so results do not change bit for bit.
+    """
+    import os
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    folder = os.environ.get("JAXGRAN_CACHE", os.path.join(
+        os.path.expanduser("~"), ".cache", "jaxgran", "xla"))
+    if folder.lower() in ("0", "off", "false", "no", ""):
+        return
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _run(args) -> int:

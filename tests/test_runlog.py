@@ -53,3 +53,23 @@ def test_the_python_api_logs_too(trained_run):
     assert log.startswith("=== ") and "jaxgran.run" in log.splitlines()[0]
     config = tomllib.loads(log.split("\n", 2)[2].split("\n\n\n")[0] + "\n")
     assert config["run"]["name"] == trained_run.config.run.name
+
+
+@pytest.mark.integration
+def test_the_command_keeps_its_compiled_programs_on_disk(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    toml = tmp_path / "tiny.toml"
+    toml.write_text(toml_text(TINY_RUN.to_dict()))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")}
+    for setting, kept in (("off", False), (str(tmp_path / "xla"), True)):
+        env["JAXGRAN_CACHE"] = setting
+        out = subprocess.run([sys.executable, "-m", "jaxgran", "run", str(toml), "--out",
+                              str(tmp_path / setting.replace("/", "_")), "--cycles", "1",
+                              "--quiet"], capture_output=True, text=True, env=env, timeout=600)
+        assert out.returncode == 0, out.stderr
+        folder = tmp_path / "xla"
+        assert (folder.exists() and any(folder.iterdir())) == kept
