@@ -135,7 +135,8 @@ def run_one(config, packings, saved=None, first_cycle: int = 0, initial_length=N
 
 
 def loops(rows, cycle: int, p_max: float) -> list[dict]:
-    """Per member: the loop's (phi, p, leg) of ``cycle`` (0-based), its area, Phi(P_max)."""
+    """Per member: the loop's (phi, p, leg) of ``cycle`` (from 1, as the rows), its area,
+    Phi(P_max)."""
     from jaxgran.protocol import COMPRESS, loop_area
     from jaxgran.protocol.observables import _phi_at
 
@@ -144,7 +145,7 @@ def loops(rows, cycle: int, p_max: float) -> list[dict]:
         sel = rows["member"] == m
         c = sel & (rows["cycle"] == cycle)
         idx = np.flatnonzero(c)
-        if cycle == 0:  # the relaxed start (step 0) opens the first loop
+        if cycle == 1:  # the relaxed start (step 0) opens the first loop
             idx = np.concatenate([np.flatnonzero(sel)[:1], idx[idx != np.flatnonzero(sel)[0]]])
         phi, p, leg = rows["phi"][idx], rows["pressure"][idx], rows["leg"][idx]
         landed = rows["landed"][idx]
@@ -224,7 +225,7 @@ def measure(args) -> dict:
             cfg = config_for(base, s)
             r = run_one(cfg, pk, saved=sv, first_cycle=first, initial_length=length0,
                         perturb=s["perturb"])
-            lp = loops(r["rows"], first, p_max)
+            lp = loops(r["rows"], first + 1, p_max)  # cycle first + 1, from 1
             if ref_loops is None:
                 ref_loops = lp
             err = compare(lp, ref_loops, p_max)

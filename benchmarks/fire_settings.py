@@ -85,7 +85,7 @@ def main():
                                     int(np.max(np.asarray(m.evaluations)))))
         wall = time.perf_counter() - t
         table = cycle_table(rows, p_max=config.protocol.p_max)
-        it, first = rows["iterations"], rows["cycle"] == 0
+        it, first = rows["iterations"], rows["cycle"] == 1
         records[label] = dict(
             wall_s=wall, loop_iterations=loops[-1],
             cycle1=[float(it[first].mean()), float(np.median(it[first])), int(it[first].max())],

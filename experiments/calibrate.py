@@ -82,7 +82,7 @@ def main(argv) -> int:
     start = {cycle: (system, state)}
     member = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
     system0, state0 = (member(t) for t in start[cycle])
-    target = target_from_rows(rows, 0, [cycle], p_max,
+    target = target_from_rows(rows, 0, [cycle + 1], p_max,
                               source=f"jaxgran run, mu = {args.mu}, k_n = {args.k_n:g}")
     if args.lammps:
         sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))

@@ -82,7 +82,7 @@ def main(argv) -> int:
     t_run = time.perf_counter() - t0
     print(f"trained {args.members} x {args.n} disks for {args.cycles} cycles in {t_run:.0f} s",
           flush=True)
-    cycles = np.arange(args.cycles)
+    cycles = np.arange(1, args.cycles + 1)  # n from 1, as rows["cycle"]
     t0 = time.perf_counter()
     tangents = quasistatic.loop_tangents(model, pair_fns, relaxation, system, state, rows,
                                          p_max, direction={"mu": 1.0}, cycles=cycles)

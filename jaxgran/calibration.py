@@ -56,7 +56,7 @@ class LoopTarget:
 
 def target_from_rows(rows: dict, member: int, cycles, p_max: float, source: str = "run",
                      pressure_definition: str = "pairs"):
-    """The steps of ``cycles`` (0-based) of one member of a run's rows (``[protocol].
+    """The steps of ``cycles`` (n from 1, as ``rows["cycle"]``) of one member of a run's rows (``[protocol].
     pressure`` of the run: ``pressure_definition``)."""
     sel = (np.asarray(rows["member"]) == member) & np.isin(np.asarray(rows["cycle"]), cycles)
     if not sel.any():

@@ -37,7 +37,8 @@ MAX_OVERLAP = 0.05
 BALANCED = 1e-2
 START_MARGIN = 1.1
 #: Keys a resumed run may change: they change no number the run computes.
-RESUMABLE = (("protocol", "n_cycles"), ("relax", "allow_large_overlaps"))
+RESUMABLE = (("protocol", "n_cycles"), ("relax", "allow_large_overlaps"),
+             ("output", "dump_every"))
 
 
 def preflight(config, packings=None) -> list[str]:
@@ -168,7 +169,7 @@ def watch_overlaps(config, header: dict, turns, packings) -> ConfigError | None:
         overlap = max_overlap(x, packings[k].radius, lo, hi, keys)
         found[k].append(round(overlap, 9))
         if overlap > config.relax.overlap:
-            text = (f"member {k}: the largest overlap at P_max in cycle {cycle + 1} is "
+            text = (f"member {k}: the largest overlap at P_max in cycle {cycle} is "
                     f"{overlap:.3g} small diameters, above [relax].overlap = "
                     f"{config.relax.overlap:g} that the time step was sized for: raise "
                     f"[relax].overlap (a smaller time step) or lower [protocol].p_max")
@@ -186,7 +187,7 @@ def large_overlap_error(overlap: float, member: int, cycle: int) -> ConfigError:
     """The refusal of a run whose measured overlap at P_max exceeds :data:`MAX_OVERLAP`."""
     return ConfigError(
         f"member {member} reached an overlap of {overlap:.3g} small diameters at P_max in "
-        f"cycle {cycle + 1}, beyond {MAX_OVERLAP} where the Hertz law and the time step hold "
+        f"cycle {cycle}, beyond {MAX_OVERLAP} where the Hertz law and the time step hold "
         f"(finished cycles are saved): lower [protocol].p_max or raise [contact].k_n (or set "
         f"[relax].allow_large_overlaps = true and rerun to resume)")
 

@@ -297,16 +297,24 @@ class OutputSection:
     Attributes:
       snapshots: write extended-XYZ snapshots at P_max and at P ≈ 0 of every cycle.
       figures: write the figures at the end of ``jaxgran run``.
+      dump_every: K > 0 writes a LAMMPS-style trajectory frame of every member every K
+        force evaluations (positions, velocities, forces, torques, contact forces) to
+        ``DIR/dump/`` (:mod:`jaxgran.io.dump`); 0 (default) writes none. A frame of 1024
+        disks is about 0.3 MB: K = 1 is for watching one relaxation, not a study.
     """
 
     snapshots: bool = True
     figures: bool = True
+    dump_every: int = 0
 
     def validate(self):
         for name in ("snapshots", "figures"):
             value = getattr(self, name)
             check(isinstance(value, bool), f"[output].{name}", value,
                   "must be true or false")
+        check(is_int(self.dump_every) and self.dump_every >= 0, "[output].dump_every",
+              self.dump_every, "must be an integer >= 0 (force evaluations between frames; "
+              "0: no trajectory dump)")
 
 
 _SECTIONS = {"run": RunSection, "packing": PackingSection, "contact": ContactSection,
@@ -331,6 +339,9 @@ class Config:
     def __post_init__(self):
         for name in _SECTIONS:
             getattr(self, name).validate()
+        check(not (self.readout.enabled and self.output.dump_every), "[output].dump_every",
+              self.output.dump_every, "is written by training runs; a readout run "
+              "([readout].after_cycles) writes no trajectory dump: set it to 0")
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str | None = None) -> "Config":

@@ -154,13 +154,13 @@ def _analysis(results, analysis):
 
 
 def _cycle_curves(rows, member, cycle):
-    """(phi, P) of the compression and decompression legs of one cycle (0-based), starting
-    from the state the cycle starts in."""
+    """(phi, P) of the compression and decompression legs of cycle ``cycle`` (from 1, as
+    the rows), starting from the state the cycle starts in."""
     sel = rows["member"] == member
     cyc, leg = rows["cycle"][sel], rows["leg"][sel]
     phi, p = rows["phi"][sel], rows["pressure"][sel]
     idx = np.flatnonzero(cyc == cycle)
-    if cycle == 0:
+    if cycle == 1:
         idx = idx[1:]  # row 0 is the relaxed start, prepended below
     if idx.size == 0:
         return None
@@ -173,7 +173,7 @@ def _cycle_curves(rows, member, cycle):
 
 
 def _draw_loops(ax, results, member, cycles, colour) -> np.ndarray:
-    """Draw the loops of ``cycles`` (0-based) in ``colour(n)``; returns their loaded Φ."""
+    """Draw the loops of ``cycles`` (n from 1) in ``colour(n)``; returns their loaded Φ."""
     p_max = results.header["config"]["protocol"]["p_max"]
     loaded = []
     for n in cycles:
@@ -209,7 +209,7 @@ def plot_loops(results, *, member: int = 0) -> Figure:
     norm, cmap = colors.Normalize(1, max(cycles, 2)), colormaps[CYCLE_MAP]
     fig = _figure()
     ax = fig.subplots()
-    _zoom(ax, _draw_loops(ax, results, member, range(cycles), lambda n: cmap(norm(n + 1))))
+    _zoom(ax, _draw_loops(ax, results, member, range(1, cycles + 1), lambda n: cmap(norm(n))))
     if cycles > 1:  # one loop needs no colour scale
         bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="cycle $n$")
         bar.locator = ticker.MaxNLocator(integer=True)
@@ -334,17 +334,18 @@ def plot_low_high(results, *, member: int = 0) -> Figure:
     k = max(1, min(3, cycles // 2))
     fig = _figure(figsize=(10, 4.2))
     axes = fig.subplots(1, 2, sharey=True)
-    for ax, chosen, label, cmap in ((axes[0], range(k), "low-order", colormaps["Blues"]),
-                                    (axes[1], range(cycles - k, cycles), "high-order",
+    for ax, chosen, label, cmap in ((axes[0], range(1, k + 1), "low-order",
+                                     colormaps["Blues"]),
+                                    (axes[1], range(cycles - k + 1, cycles + 1), "high-order",
                                      colormaps["Reds"])):
         shade = {n: cmap(0.45 + 0.55 * i / max(k - 1, 1)) for i, n in enumerate(chosen)}
         _zoom(ax, _draw_loops(ax, results, member, chosen, shade.get))
         handles = [Line2D([], [], color=shade[n], marker="o", ms=3, lw=0.8,
-                          label=f"n = {n + 1}") for n in chosen]
+                          label=f"n = {n}") for n in chosen]
         ax.add_artist(ax.legend(handles=handles, fontsize=8, loc="upper left"))
         _leg_legend(ax, loc="lower right")
         ax.set_xlabel(r"packing fraction $\Phi$")
-        ax.set_title(f"{label} loops (cycles {chosen.start + 1}-{chosen.stop})", fontsize=9)
+        ax.set_title(f"{label} loops (cycles {chosen.start}-{chosen.stop - 1})", fontsize=9)
     axes[0].set_ylabel(r"pressure $P$ [force/length]")
     fig.suptitle(f"{_title(results)}, member {member} (Fig. 8)", fontsize=9)
     return fig

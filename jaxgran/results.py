@@ -46,15 +46,17 @@ FORMAT = "jaxgran-results"
 #: (the pressure of files written before ``[protocol].pressure`` existed included the
 #: disk–wall contacts).
 LEGACY_DEFAULTS = {("protocol", "pressure"): "pairs+walls"}
-VERSION = 2  # 2: in-flight checkpoints (leaves of the members), rows member by member
+VERSION = 3  # 2: in-flight checkpoints (leaves of the members), rows member by member;
+#              3: row_cycle and keys_cycle count from 1 (version 2 and older: from 0,
+#                 converted on load)
 UNITS = ("reduced: length = small-disk diameter, mass = disk mass, time = the unit that "
          "makes k_n' (Hooke: force/length; Hertz: force/length^1.5) and gamma_n' numeric; "
          "P = (sigma_xx + sigma_yy) / 2 is a force per length; energies in force x length")
 
-CYCLE_NUMBERING = ("row_cycle counts from 0, as an array index (the starting relaxation "
-                   "and cycle 1 are row_cycle 0); cycle n of the report, the figures and "
-                   "the snapshots' cycle= counts from 1, as the seed's A_n does: "
-                   "n = row_cycle + 1, and column n - 1 of every cycle_* array is cycle n")
+CYCLE_NUMBERING = ("cycles count from 1, as the seed's A_n does: row_cycle, keys_cycle, the "
+                   "report, the figures and the snapshots' cycle= all say n = 1, 2, ...; "
+                   "each member's first row is its starting relaxation (step 0), which "
+                   "carries cycle 1; column n - 1 of every cycle_* array is cycle n")
 
 
 def recorded_config(header: dict) -> dict:
@@ -204,8 +206,19 @@ class Results:
             lines = str(exc).strip().splitlines() or [type(exc).__name__]
             raise InputError(f"{path} is not a readable jaxgran results file ({lines[0]}); "
                              f"delete it or choose another folder") from exc
+        if header["version"] < 3:  # rows and keys counted cycles from 0
+            rows, keys = _cycles_from_one(rows, keys)
+            header = dict(header, cycle_numbering=CYCLE_NUMBERING)
         return cls(header=header, rows=rows, table=table, contact_keys=keys,
                    checkpoint=checkpoint or None)
+
+
+def _cycles_from_one(rows: dict, contact_keys: list):
+    """Rows and turning-point keys of a version-2 file, renumbered to cycles from 1."""
+    rows = dict(rows)
+    if "cycle" in rows:
+        rows["cycle"] = rows["cycle"] + 1
+    return rows, [[(c + 1, l, k) for c, l, k in entries] for entries in contact_keys]
 
 
 def _header(path, data) -> dict:

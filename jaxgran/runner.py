@@ -10,7 +10,6 @@ configuration and output folder, and continues bit for bit.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime
 import functools
 import os
@@ -21,19 +20,17 @@ import time
 import warnings
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran._dataclass import replace
 from jaxgran.build import build, build_packings
 from jaxgran.checks import input_digest, preflight, resume_mismatch, start_above_error
 from jaxgran.checks import non_finite_advice, time_step_error, watch_overlaps
+from jaxgran.checkpoint import checkpoint, restore_members
 from jaxgran.config import Config
 from jaxgran.errors import ConfigError, InputError
-from jaxgran.engine import check_relax_config, relax_time_step, stack_pair_lists
+from jaxgran.engine import check_relax_config, relax_time_step
 from jaxgran.engine import time_step_bound
-from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.progress import Progress, building_message
 from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, member_error, member_overlaps, progress_info
@@ -41,6 +38,7 @@ from jaxgran.protocol.cycle import warn_flags
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
 from jaxgran.protocol.drive import start_members
 from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
+from jaxgran.io.dump import TrajectoryDump
 from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
 from jaxgran.runlog import run_log
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
@@ -148,6 +146,11 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     if snapshots is not None and previous is None:
         for old in snapshots.glob("member_*.xyz"):  # a fresh run starts fresh snapshots
             old.unlink()
+    dump = None
+    if out is not None and config.output.dump_every:  # a frame at every chunk's end
+        dump = TrajectoryDump(out / "dump", r.model, r.packings, n_cycles, resume_at=None
+                              if previous is None else np.asarray(members.evaluations))
+        chunk_iterations = config.output.dump_every
     recorder = Recorder(len(r.packings))
     saved = dict(at=time.time(), done=first, results=previous)
 
@@ -156,7 +159,7 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
         order = np.argsort(merged["member"], kind="stable")  # each member's rows together
         merged = {k: v[order] for k, v in merged.items()}
         keys = [before + now for before, now in zip(keys_before, recorder.contact_keys)]
-        complete_rows = {k: v[merged["cycle"] < done] for k, v in merged.items()}
+        complete_rows = {k: v[merged["cycle"] <= done] for k, v in merged.items()}
         table = (cycle_table(complete_rows, keys, p_max=config.protocol.p_max) if done
                  else {})
         header["cycles_done"] = done
@@ -181,6 +184,8 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
         return result, table
 
     def on_chunk(members_now, record):
+        if dump is not None:
+            dump.write(members_now)
         recorder.add(record)
         above = np.flatnonzero(np.asarray(members_now.error) == STARTS_ABOVE_P_MAX)
         if above.size:  # the start relaxed above P_max: a user error, not a failure
@@ -244,87 +249,16 @@ def check_inputs(config: Config, out=None, *, resume: bool = True):
       ConfigError, InputError: naming the key or the file, and what to change.
     """
     check_precision(config)
+    if config.output.dump_every and out is None:
+        raise ConfigError("[output].dump_every writes its frames to DIR/dump/: give the run "
+                          "an output folder (run(config, DIR) or jaxgran run ... --out DIR), "
+                          "or set [output].dump_every = 0")
     packings = build_packings(config) if config.packing.files else None
     notes = preflight(config, packings)  # what is wrong with the run itself comes first
     previous = _previous(config, None if out is None else pathlib.Path(out), resume)
     for note in notes:  # only once nothing is refused
         warnings.warn(note, RuntimeWarning, stacklevel=3)
     return previous, packings
-
-
-def checkpoint(members) -> dict:
-    """The complete in-flight state as numpy arrays, one per leaf (``leaf000``, ...)."""
-    leaves = jax.tree_util.tree_leaves(members)
-    return {f"leaf{i:03d}": np.asarray(x) for i, x in enumerate(leaves)}
-
-
-def restore_members(r, saved: dict, header: dict):
-    """The members of a checkpoint, put back onto a template of the same tree structure
-    (pair lists of the saved capacities), so the run continues exactly."""
-    if not saved:
-        raise ConfigError("the results file has no checkpoint to resume from")
-    names = sorted(k for k in saved if k.startswith("leaf"))
-    if not names:
-        raise ConfigError("the results file's checkpoint was written by an older jaxgran "
-                          "(per-cycle format); rerun into a new --out folder")
-    template = start_members(r.model, r.relaxation, r.protocol, r.protocol_params, r.system,
-                             r.state, 0, **header.get("checkpoint", {}))
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    if len(leaves) != len(names):
-        raise ConfigError(f"the checkpoint holds {len(names)} arrays, this configuration "
-                          f"needs {len(leaves)}: it was written by another jaxgran version")
-    pairs = template.loop.state.pairs
-    room = dataclasses.replace(
-        PairListFns.capacity(pairs),
-        pairs=saved[names[_leaf_of(template, pairs.idx)]].shape[-1],
-        candidates=saved[names[_leaf_of(template, pairs.neighbors.idx)]].shape[-1])
-    template = _with_capacity(r, template, room)
-    leaves, treedef = jax.tree_util.tree_flatten(template)
-    restored = []
-    for name, leaf in zip(names, leaves):
-        value = saved[name]
-        if value.shape != leaf.shape:
-            raise ConfigError(f"checkpoint array {name} has shape {value.shape}, this "
-                              f"configuration gives {leaf.shape}: not the same run")
-        restored.append(jnp.asarray(value, leaf.dtype))
-    return jax.tree_util.tree_unflatten(treedef, restored)
-
-
-def _leaf_of(members, target) -> int:
-    """Index of the leaf ``target`` among the members' leaves (a buffer whose size the
-    checkpoint fixes)."""
-    for i, leaf in enumerate(jax.tree_util.tree_leaves(members)):
-        if leaf is target:
-            return i
-    raise RuntimeError("pair-list buffer not found among the members' leaves")
-
-
-def _with_capacity(r, members, room: Capacity):
-    """``members`` whose pair lists (both of them) have exactly the buffers ``room``."""
-    size = members.phase.shape[0]
-    lists = []
-    positions = []
-    for s in (members.loop.state, members.base_state):
-        for k in range(size):
-            x = s.position[k]
-            positions.append(x)
-            lists.append(r.pair_fns.allocate(x, radius=s.pairs.radius[k], room=room,
-                                             history_dtype=s.pairs.history.dtype))
-    stacked = stack_pair_lists(r.pair_fns, positions, lists)
-    if PairListFns.capacity(stacked) != room:
-        raise ConfigError(f"cannot rebuild pair lists with the checkpoint's buffers {room} "
-                          f"(got {PairListFns.capacity(stacked)})")
-    capacity = room.pairs
-    n = members.loop.state.position.shape[1]
-    turns = members.turns
-    return replace(
-        members,
-        loop=replace(members.loop, state=replace(
-            members.loop.state, pairs=jax.tree_util.tree_map(lambda a: a[:size], stacked))),
-        base_state=replace(members.base_state, pairs=jax.tree_util.tree_map(
-            lambda a: a[size:], stacked)),
-        turns=replace(turns, idx=jnp.full(turns.idx.shape[:-1] + (capacity,), n,
-                                          turns.idx.dtype)))
 
 
 def check_precision(config: Config) -> None:
@@ -409,7 +343,7 @@ def _write_snapshots(folder, positions, rows, packings):
             phi = float(rows["phi"][sel][-1]) if sel.any() else float("nan")
             pk = packings[k]
             write_extxyz(folder / f"member_{k:02d}.xyz", x, pk.radius, lo, hi, append=True,
-                         comment_fields=dict(member=k, cycle=c + 1,
+                         comment_fields=dict(member=k, cycle=c,
                                              leg="compression" if leg == COMPRESS
                                              else "decompression",
                                              point="P_max" if leg == COMPRESS else "P_zero",

@@ -32,7 +32,7 @@ def synthetic_results(cycles: int = 6, members: int = 3, *, steps: int = 8, seed
 
     for m in range(members):
         phi_s, slip, width = 0.84 + 1e-3 * m, 0.0, 0.02 * (1 + 0.05 * rng.normal())
-        add(m, 0, 0, phi_s, 1e-6, slip)
+        add(m, 1, 0, phi_s, 1e-6, slip)  # the start carries cycle 1 (cycles from 1)
         turning, pool = [], np.arange(0, 40 * N_DISKS, 7)
         for c in range(cycles):
             n = c + 1
@@ -42,17 +42,17 @@ def synthetic_results(cycles: int = 6, members: int = 3, *, steps: int = 8, seed
             p[-1] = P_MAX * 1.004
             for k, (f, q) in enumerate(zip(phi_s + width * x, p)):
                 slip += 1e-3 / n
-                add(m, c, 0, f, q, slip, landed=k == steps - 1)
+                add(m, n, 0, f, q, slip, landed=k == steps - 1)
             phi_e = phi_s + 2e-3 / n * (1 + 0.1 * rng.normal())
             exponent = 1.5 + 2.0 / n
             x = np.linspace(1, 0, steps + 1)[1:]
             for f, q in zip(phi_e + (top - phi_e) * x, P_MAX * x ** exponent + 1e-6):
                 slip += 5e-4 / n
-                add(m, c, 1, f, q, slip)
+                add(m, n, 1, f, q, slip)
             changed = max(1, len(pool) // (4 * n))
             for leg in (0, 1):
                 chosen = np.sort(rng.choice(pool, len(pool) - changed, replace=False))
-                turning.append((c, leg, chosen.astype(np.int64)))
+                turning.append((n, leg, chosen.astype(np.int64)))
             phi_s = phi_e
         keys.append(turning)
     rows = {k: np.asarray(v) for k, v in fields.items()}

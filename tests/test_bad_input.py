@@ -597,7 +597,7 @@ def test_overlap_at_p_max_is_measured_and_warned(done):
 def _turn(overlap):
     radius = np.array([0.5, 0.5])
     x = np.array([[1.0, 1.0], [2.0 - overlap, 1.0]])
-    return [(0, 0, 0, np.array([1]), x, np.zeros(2), np.array([4.0, 4.0]))], radius
+    return [(0, 1, 0, np.array([1]), x, np.zeros(2), np.array([4.0, 4.0]))], radius
 
 
 @pytest.mark.parametrize("overlap, warned, refused", [
@@ -615,7 +615,7 @@ def test_overlap_watch_warns_and_refuses(overlap, warned, refused):
     assert bool(seen) == warned and bool(header.get("warnings")) == warned
     assert (error is not None) == refused
     if refused:
-        assert "[relax].allow_large_overlaps" in str(error)
+        assert "[relax].allow_large_overlaps" in str(error) and "in cycle 1," in str(error)
         allowed = config.replace(relax={"allow_large_overlaps": True})
         assert checks.watch_overlaps(allowed, {}, turns, packings) is None
 

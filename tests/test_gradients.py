@@ -263,7 +263,7 @@ def test_replay_reproduces_a_recorded_training_cycle():
     for k, path in enumerate(paths):
         o = member_output(plain, k, path.displacement.size)
         np.testing.assert_allclose(np.asarray(o.pressure), path.pressure, rtol=0, atol=1e-12)
-        obs = forward.cycle_observables(path, o, [0], protocol.p_max)
+        obs = forward.cycle_observables(path, o, [1], protocol.p_max)
         np.testing.assert_allclose(float(obs["area"][0]), table["area"][k, 0], rtol=1e-9)
         np.testing.assert_allclose(float(obs["phi_max"][0]), table["phi_max"][k, 0], rtol=1e-12)
         d = member_output(d_out, k, path.displacement.size)

@@ -134,9 +134,9 @@ def test_kicks_only_in_the_perturbed_cycles(perturbed):
         mine = rows["member"] == m
         kicks = rows["kick_energy"][mine]
         cycle = rows["cycle"][mine]
-        assert np.all(kicks[cycle == 0] == 0.0)  # cycle 1: regular
+        assert np.all(kicks[cycle == 1] == 0.0)  # cycle 1: regular
         step = np.diff(np.concatenate([[0.0], kicks]))
-        assert np.all(step[cycle == 1] > 0)  # cycle 2: every step kicked
+        assert np.all(step[cycle == 2] > 0)  # cycle 2: every step kicked
     assert res.header["config"]["perturbation"]["seed"] == 0
 
 

@@ -112,7 +112,7 @@ def test_loops_coloured_by_cycle_with_colour_bar_for_the_member_asked():
     assert [line.get_linestyle() for line in lines[:2]] == ["-", "--"]
     assert lines[0].get_color() == lines[1].get_color()
     rows = results.rows
-    member2 = rows["phi"][(rows["member"] == 2) & (rows["cycle"] == 4) & (rows["leg"] == 0)]
+    member2 = rows["phi"][(rows["member"] == 2) & (rows["cycle"] == 5) & (rows["leg"] == 0)]
     np.testing.assert_array_equal(lines[8].get_xdata()[1:], member2)
     assert "member 2" in ax.get_title()
     with pytest.raises(ValueError, match="member 3 does not exist: the run has 3 members"):

@@ -43,7 +43,8 @@ def test_every_member_lands_on_p_max_and_unloads(ensemble_run):
         assert np.all(p[landed] <= PROTOCOL.p_max * (1 + PROTOCOL.p_tolerance))
         # no accepted compression row overshoots: nobody is dragged past its turning point
         assert np.all(p[leg == 0] <= PROTOCOL.p_max * (1 + PROTOCOL.p_tolerance))
-        for n in range(PROTOCOL.n_cycles):
+        assert cyc.min() == 1 and cyc.max() == PROTOCOL.n_cycles  # cycles count from 1
+        for n in range(1, PROTOCOL.n_cycles + 1):
             c = cyc == n
             last = np.flatnonzero(c)[-1]
             assert leg[last] == 1 and p[last] <= PROTOCOL.p_zero * PROTOCOL.p_max
@@ -92,7 +93,7 @@ def test_cycle_table_observables(ensemble_run):
 def test_loose_steps_grow_but_loaded_legs_keep_the_resolution(ensemble_run):
     rows, packings = ensemble_run
     for m, packing in enumerate(packings):
-        sel = (rows["member"] == m) & (rows["cycle"] == 0) & (rows["leg"] == 0)
+        sel = (rows["member"] == m) & (rows["cycle"] == 1) & (rows["leg"] == 0)
         phi, p = rows["phi"][sel], rows["pressure"][sel]
         # one requested step shortens L by s L0: Phi -> Phi L / (L - s L0), L / L0 = phi0 / Phi
         s = PROTOCOL.strain_step
@@ -111,7 +112,7 @@ def test_a_loose_start_is_crossed_with_growing_steps():
     protocol = LoadingProtocol(p_max=10.0, strain_step=1e-3, n_cycles=1, loose_growth=2.0,
                                loose_max_factor=16.0)
     _, _, rows = run_cycles(model, pair_fns, config, protocol, system, state)
-    comp = (rows["cycle"] == 0) & (rows["leg"] == 0)
+    comp = (rows["cycle"] == 1) & (rows["leg"] == 0)
     phi, p = rows["phi"][comp], rows["pressure"][comp]
     s = protocol.strain_step
     # wall travel per step in requested steps: L / L0 = phi0 / Phi

@@ -250,7 +250,7 @@ def test_small_readout_run(small_readout):
     # turns and both members' contacts at P_2; and it reads back from its file
     back = Results.load(out)
     assert [[(c, l) for c, l, _ in keys] for keys in back.contact_keys] == [
-        [(0, READOUT)], [(0, COMPRESS), (0, DECOMPRESS), (1, READOUT)]]
+        [(1, READOUT)], [(1, COMPRESS), (1, DECOMPRESS), (2, READOUT)]]  # cycles from 1
     assert back.header["readout"] == results.header["readout"]
     np.testing.assert_array_equal(back.rows["made"], rows["made"])
 
@@ -334,17 +334,17 @@ def test_zero_pressure_memory_from_turning_points():
         for k, v in zip(rows, (0, cycle, leg, p, phi, landed, 0.0)):
             rows[k].append(v)
 
-    add(0, COMPRESS, 0.0, 0.80)
+    add(1, COMPRESS, 0.0, 0.80)  # the start carries cycle 1 (cycles count from 1)
     phi_max = [0.850, 0.851, 0.8515]
     for c in range(3):
-        add(c, COMPRESS, 0.5, phi_max[c] - 0.01)
-        add(c, COMPRESS, 1.0, phi_max[c], landed=True)
-        add(c, DECOMPRESS, 0.0, phi_max[c] - 0.02)
+        add(c + 1, COMPRESS, 0.5, phi_max[c] - 0.01)
+        add(c + 1, COMPRESS, 1.0, phi_max[c], landed=True)
+        add(c + 1, DECOMPRESS, 0.0, phi_max[c] - 0.02)
     rows = {k: np.asarray(v) for k, v in rows.items()}
     pmax = [np.array([1, 2, 3, 4]), np.array([1, 2, 3, 5]), np.array([1, 2, 3, 5])]
     zero = [np.array([10, 11]), np.array([12]), np.array([13, 14])]
     keys = [[item for c in range(3)
-             for item in ((c, COMPRESS, pmax[c]), (c, DECOMPRESS, zero[c]))]]
+             for item in ((c + 1, COMPRESS, pmax[c]), (c + 1, DECOMPRESS, zero[c]))]]
     out = zero_pressure_memory(rows, keys, [0], p_max=1.0)
     assert out["n"].tolist() == [2, 3]
     np.testing.assert_allclose(out["network_change"], [0.4, 0.0])

@@ -34,9 +34,11 @@ def test_results_file_is_self_describing(straight):
     assert "small-disk diameter" in h["units"] and h["precision"] == "float64"
     for key in ("jaxgran", "jax", "numpy", "python", "relaxation", "cycle_wall_time_s"):
         assert key in h
-    # rows count cycles from 0, the table from 1: the header says so, and they agree
-    assert "n = row_cycle + 1" in h["cycle_numbering"]
-    assert back.rows["cycle"].min() == 0 and back.rows["cycle"].max() + 1 == h["cycles_done"]
+    # rows, turning points and table all count cycles from 1, and the header says so
+    assert "cycles count from 1" in h["cycle_numbering"]
+    assert back.rows["cycle"].min() == 1 and back.rows["cycle"].max() == h["cycles_done"]
+    assert [c for c, _, _ in back.contact_keys[0]] == [1, 1, 2, 2]
+    assert back.table["area"].shape[1] == h["cycles_done"]
     assert h["relaxation"]["dt_max"] < h["relaxation"]["verlet_bound"]
     assert len(h["cycle_wall_time_s"]) == 2
     assert back.table["area"].shape == (2, 2)
@@ -49,6 +51,26 @@ def test_results_file_is_self_describing(straight):
     assert [len(k) for k in back.contact_keys] == [4, 4]
     assert np.all(back.table["area"] > 0)
     assert not (out / "results.npz.tmp").exists()
+
+
+def test_a_version_2_file_is_read_with_cycles_from_one(straight, tmp_path):
+    """Files of format version 2 counted row_cycle and keys_cycle from 0: read back, they
+    say what a version-3 file says (and a resume merges them with new rows correctly)."""
+    _, results = straight
+    old = Results(header=dict(results.header, version=2, cycle_numbering="row_cycle counts "
+                              "from 0"),
+                  rows=dict(results.rows, cycle=results.rows["cycle"] - 1),
+                  table=results.table, checkpoint=results.checkpoint,
+                  contact_keys=[[(c - 1, l, k) for c, l, k in e] for e in results.contact_keys])
+    old.save(tmp_path)
+    back = Results.load(tmp_path)
+    assert "cycles count from 1" in back.header["cycle_numbering"]
+    np.testing.assert_array_equal(back.rows["cycle"], results.rows["cycle"])
+    assert [[(c, l) for c, l, _ in e] for e in back.contact_keys] == [
+        [(c, l) for c, l, _ in e] for e in results.contact_keys]
+    np.testing.assert_array_equal(jg.protocol.cycle_table(back.rows, back.contact_keys)["area"],
+                                  jg.protocol.cycle_table(results.rows,
+                                                          results.contact_keys)["area"])
 
 
 def test_phi_max_is_interpolated_at_p_max(straight):

@@ -73,7 +73,7 @@ class Path:
 
     Attributes:
       displacement: (S,) inward wall displacement of each accepted step.
-      cycle, leg: (S,) 0-based cycle and leg (``COMPRESS`` / ``DECOMPRESS``) of each.
+      cycle, leg: (S,) cycle (from 1, as the rows) and leg (``COMPRESS`` / ``DECOMPRESS``) of each.
       landed: (S,) True on the step that reached P_max.
       pressure, phi: (S,) the primal run's values (a replay must reproduce them).
     """
@@ -98,7 +98,7 @@ class Path:
                    landed=pick("landed"), pressure=pick("pressure"), phi=pick("phi"))
 
     def steps_of(self, cycle: int) -> np.ndarray:
-        """Indices of the steps of ``cycle`` (0-based); for the first cycle of a run the
+        """Indices of the steps of ``cycle`` (from 1, as the rows); for the first cycle of a run the
         in-place relaxation of the start (step 0) comes first."""
         return np.flatnonzero(self.cycle == cycle)
 
@@ -283,7 +283,7 @@ def phi_at_pmax(phi, p, landed_index: int, p_max):
 
 def cycle_observables(path: Path, output: ReplayOutput, cycles, p_max, *,
                       start_index: int | None = None):
-    """A_n and Phi_n(P_max) of the replayed ``cycles`` (0-based, as in ``path``).
+    """A_n and Phi_n(P_max) of the replayed ``cycles`` (from 1, as in ``path``).
 
     The loop of cycle n opens at the last step of cycle n - 1 (or at step 0 of a fresh
     run), exactly as :func:`~jaxgran.protocol.cycle_table`.
@@ -350,7 +350,7 @@ def loop_sensitivities(model, pair_fns, config, system, state, rows: dict, p_max
       rows: the run's rows (with ``displacement``).
       p_max: the run's turning pressure.
       direction: contact-parameter tangent, e.g. ``{"mu": 1.0}`` for d/d mu.
-      cycles: 0-based cycles to report (default: all in the rows).
+      cycles: cycles to report, n from 1 as ``rows["cycle"]`` (default: all in the rows).
       axis, affine, pressure_definition: the run's ``[protocol]`` axis, affine and
         pressure.
 

@@ -199,7 +199,7 @@ def warn_flags(out, protocol):
                       RuntimeWarning, stacklevel=3)
     flagged = out["status"] != st.CONVERGED
     if np.any(flagged):
-        where = ", ".join(f"member {m} cycle {c + 1} leg {l}" for m, c, l in zip(
+        where = ", ".join(f"member {m} cycle {c} leg {l}" for m, c, l in zip(
             out["member"][flagged][:5], out["cycle"][flagged][:5], out["leg"][flagged][:5]))
         warnings.warn(f"{int(flagged.sum())} of {out['status'].size} quasi-static relaxations "
                       f"did not converge ({where}{', ...' if flagged.sum() > 5 else ''}); "

@@ -59,8 +59,10 @@ class ChunkRecord:
 
     Attributes:
       rows: dict of arrays with a leading row axis (the :class:`~jaxgran.protocol.inflight.Row`
-        fields plus ``member``), each member's rows in order.
-      turns: list of ``(member, cycle, leg, contact_keys, position, lo, hi)``.
+        fields plus ``member``), each member's rows in order; ``cycle`` is the cycle n
+        counted from 1, as the seed's A_n (the protocol clock's 0-based cycle + 1).
+      turns: list of ``(member, cycle, leg, contact_keys, position, lo, hi)``, ``cycle``
+        from 1 as in the rows.
     """
 
     rows: dict
@@ -75,13 +77,14 @@ def read_chunk(members: Member, radius) -> ChunkRecord:
     rows = {name: np.concatenate([v[k, :counts[k]] for k in range(counts.size)])
             for name, v in fields.items()}
     rows["member"] = np.repeat(np.arange(counts.size), counts)
+    rows["cycle"] = rows["cycle"] + 1  # from here on, n = 1, 2, ... (the results file's)
     turns = []
     t = members.turns
     cycle, leg, pos, lo, hi, idx = (np.asarray(a) for a in (t.cycle, t.leg, t.position, t.lo,
                                                           t.hi, t.idx))
     for k, count in enumerate(np.asarray(members.turn_count)):
         for i in range(int(count)):
-            turns.append((k, int(cycle[k, i]), int(leg[k, i]),
+            turns.append((k, int(cycle[k, i]) + 1, int(leg[k, i]),
                           contact_keys(pos[k, i], radius[k], idx[k, i]), pos[k, i], lo[k, i],
                           hi[k, i]))
     return ChunkRecord(rows=rows, turns=turns)

@@ -61,7 +61,7 @@ def cycle_table(rows: dict, contact_keys=None, p_max: float | None = None) -> di
     if contact_keys is None:
         contact_keys = rows["contact_keys"]
     members = np.unique(rows["member"])
-    n_cycles = int(rows["cycle"].max()) + 1
+    n_cycles = int(rows["cycle"].max())  # cycles count from 1; column n - 1 is cycle n
     shape = (members.size, n_cycles)
     out = {k: np.full(shape, np.nan) for k in (
         "area", "phi_max", "phi_landed", "p_landed", "phi_start", "phi_end", "slip", "compaction",
@@ -73,31 +73,32 @@ def cycle_table(rows: dict, contact_keys=None, p_max: float | None = None) -> di
         landed = rows["landed"][sel]
         # slips while relaxing the starting packing (step 0) belong to no cycle
         start_phi, start_p, start_slip = phi[0], p[0], slip[0]
-        for n in range(n_cycles):
+        for n in range(1, n_cycles + 1):
             c = (cyc == n)
-            if n == 0:
-                c[0] = False
+            if n == 1:
+                c[0] = False  # the start (step 0) carries cycle 1 but opens its loop
             if not c.any():
                 continue
             loop_phi = np.concatenate([[start_phi], phi[c]])
             loop_p = np.concatenate([[start_p], p[c]])
-            out["area"][m_index, n] = loop_area(loop_phi, loop_p)
+            col = n - 1
+            out["area"][m_index, col] = loop_area(loop_phi, loop_p)
             hit = np.flatnonzero(c & landed)
             if hit.size:
                 k = hit[0]
-                out["phi_landed"][m_index, n] = phi[k]
-                out["p_landed"][m_index, n] = p[k]
-                out["phi_max"][m_index, n] = _phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)
-            out["phi_start"][m_index, n] = loop_phi[0]
-            out["phi_end"][m_index, n] = phi[c][-1]
-            out["slip"][m_index, n] = slip[c][-1] - start_slip
+                out["phi_landed"][m_index, col] = phi[k]
+                out["p_landed"][m_index, col] = p[k]
+                out["phi_max"][m_index, col] = _phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)
+            out["phi_start"][m_index, col] = loop_phi[0]
+            out["phi_end"][m_index, col] = phi[c][-1]
+            out["slip"][m_index, col] = slip[c][-1] - start_slip
             start_phi, start_p, start_slip = phi[c][-1], p[c][-1], slip[c][-1]
         turning = contact_keys[int(m)]
         for point, name in ((COMPRESS, "network_change_pmax"), (DECOMPRESS, "network_change_end")):
             keys = {c: k for c, l, k in turning if l == point}
-            for n in range(1, n_cycles):
+            for n in range(2, n_cycles + 1):
                 if n in keys and n - 1 in keys:
-                    out[name][m_index, n] = network_change(keys[n - 1], keys[n])
+                    out[name][m_index, n - 1] = network_change(keys[n - 1], keys[n])
     out["compaction"][:, :-1] = out["phi_max"][:, 1:] - out["phi_max"][:, :-1]
     with np.errstate(invalid="ignore", divide="ignore"):
         out["slip_normalised"] = out["slip"] / out["slip"][:, :1]

@@ -29,7 +29,7 @@ from jaxgran.engine import check_relax_config
 from jaxgran.protocol.cycle import ROW_KEYS
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, start_members
 from jaxgran.protocol.readout import READOUT
-from jaxgran.results import FORMAT, UNITS, VERSION, Results
+from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
 
 
 class ReadoutRecorder:
@@ -106,7 +106,8 @@ def run_readout(config: Config, out=None, *, progress: bool = True, stream=None,
                     chunk_iterations=chunk_iterations, on_chunk=on_chunk)
     rows = recorder.rows()
     header = dict(
-        format=FORMAT, version=VERSION, units=UNITS, kind="readout", config=config.to_dict(),
+        format=FORMAT, version=VERSION, units=UNITS, cycle_numbering=CYCLE_NUMBERING,
+        kind="readout", config=config.to_dict(),
         config_file=config.source, members=int(member_n.size), n=int(packings[0].radius.size),
         seeds=[p.seed for p in packings], precision=config.run.precision,
         readout=dict(after_cycles=after, member_n=member_n.tolist(),

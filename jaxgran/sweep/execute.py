@@ -154,7 +154,7 @@ def point_results(merged: Results, point, a: int, b: int, folder) -> Results:
     n_cycles = point.config.protocol.n_cycles
     done = min(min(sum(leg == DECOMPRESS for _, leg, _ in entries) for entries in keys),
                n_cycles)
-    complete_rows = {k: v[rows["cycle"] < done] for k, v in rows.items()}
+    complete_rows = {k: v[rows["cycle"] <= done] for k, v in rows.items()}
     table = (cycle_table(complete_rows, keys, p_max=point.config.protocol.p_max) if done
              else {})
     header = dict(merged.header)

@@ -1,0 +1,95 @@
+"""The in-flight checkpoint of a training run: every leaf of the members as a numpy array
+(written into the results file), and the members put back from it, with pair lists of the
+saved buffers, so that a resumed run continues bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran._dataclass import replace
+from jaxgran.engine import stack_pair_lists
+from jaxgran.errors import ConfigError
+from jaxgran.neighbors import Capacity, PairListFns
+from jaxgran.protocol.drive import start_members
+
+
+def checkpoint(members) -> dict:
+    """The complete in-flight state as numpy arrays, one per leaf (``leaf000``, ...)."""
+    leaves = jax.tree_util.tree_leaves(members)
+    return {f"leaf{i:03d}": np.asarray(x) for i, x in enumerate(leaves)}
+
+
+def restore_members(r, saved: dict, header: dict):
+    """The members of a checkpoint, put back onto a template of the same tree structure
+    (pair lists of the saved capacities), so the run continues exactly."""
+    if not saved:
+        raise ConfigError("the results file has no checkpoint to resume from")
+    names = sorted(k for k in saved if k.startswith("leaf"))
+    if not names:
+        raise ConfigError("the results file's checkpoint was written by an older jaxgran "
+                          "(per-cycle format); rerun into a new --out folder")
+    template = start_members(r.model, r.relaxation, r.protocol, r.protocol_params, r.system,
+                             r.state, 0, **header.get("checkpoint", {}))
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if len(leaves) != len(names):
+        raise ConfigError(f"the checkpoint holds {len(names)} arrays, this configuration "
+                          f"needs {len(leaves)}: it was written by another jaxgran version")
+    pairs = template.loop.state.pairs
+    room = dataclasses.replace(
+        PairListFns.capacity(pairs),
+        pairs=saved[names[_leaf_of(template, pairs.idx)]].shape[-1],
+        candidates=saved[names[_leaf_of(template, pairs.neighbors.idx)]].shape[-1])
+    template = _with_capacity(r, template, room)
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    restored = []
+    for name, leaf in zip(names, leaves):
+        value = saved[name]
+        if value.shape != leaf.shape:
+            raise ConfigError(f"checkpoint array {name} has shape {value.shape}, this "
+                              f"configuration gives {leaf.shape}: not the same run")
+        restored.append(jnp.asarray(value, leaf.dtype))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def _leaf_of(members, target) -> int:
+    """Index of the leaf ``target`` among the members' leaves (a buffer whose size the
+    checkpoint fixes)."""
+    for i, leaf in enumerate(jax.tree_util.tree_leaves(members)):
+        if leaf is target:
+            return i
+    raise RuntimeError("pair-list buffer not found among the members' leaves")
+
+
+def _with_capacity(r, members, room: Capacity):
+    """``members`` whose pair lists (both of them) have exactly the buffers ``room``."""
+    size = members.phase.shape[0]
+    lists = []
+    positions = []
+    for s in (members.loop.state, members.base_state):
+        for k in range(size):
+            x = s.position[k]
+            positions.append(x)
+            lists.append(r.pair_fns.allocate(x, radius=s.pairs.radius[k], room=room,
+                                             history_dtype=s.pairs.history.dtype))
+    stacked = stack_pair_lists(r.pair_fns, positions, lists)
+    if PairListFns.capacity(stacked) != room:
+        raise ConfigError(f"cannot rebuild pair lists with the checkpoint's buffers {room} "
+                          f"(got {PairListFns.capacity(stacked)})")
+    capacity = room.pairs
+    n = members.loop.state.position.shape[1]
+    turns = members.turns
+    return replace(
+        members,
+        loop=replace(members.loop, state=replace(
+            members.loop.state, pairs=jax.tree_util.tree_map(lambda a: a[:size], stacked))),
+        base_state=replace(members.base_state, pairs=jax.tree_util.tree_map(
+            lambda a: a[size:], stacked)),
+        turns=replace(turns, idx=jnp.full(turns.idx.shape[:-1] + (capacity,), n,
+                                          turns.idx.dtype)))
+
+
+__all__ = ["checkpoint", "restore_members"]
