@@ -61,16 +61,13 @@ def test_quickstart_trains_and_shows_the_table_and_the_loops(tmp_path):
 
 
 @pytest.mark.integration
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "measured 2026-12-16: on the notebook's path (2 x 32 disks at phi 0.70, 2 cycles) the "
-    "jvp and the central difference (h = 1e-4) disagree in every entry, even in sign "
-    "(-0.159 vs -0.022, 0.167 vs -0.047): the path crosses contact events, where the "
-    "derivative of the path with its events held is not the finite difference; the "
-    "notebook needs a case the replay differentiates smoothly (docs/gradients.md)"))
 def test_gradients_notebook_gives_a_nonzero_dA_dmu_that_finite_differences_confirm(tmp_path):
+    """The notebook's loop has contacts held sliding at their Coulomb limit (so dA/dmu is
+    not zero), and the quasi-static tangent agrees with central differences of its map."""
     notebook, report = execute("gradients.ipynb", tmp_path, (
-        '{"jvp": sens["d_area"].tolist(), "fd": finite_difference.tolist()}'))
-    jvp, fd = np.array(report["jvp"]), np.array(report["fd"])
-    assert jvp.shape == (2, 2) and np.all(np.abs(jvp) > 0)
-    np.testing.assert_allclose(jvp, fd, rtol=1e-3)
+        '{"tangent": float(tangents["d_area"][0, 0]), "fd": finite_difference, '
+        '"sliding": float(tangents["sliding"][0, 0]), "area": float(tangents["area"][0, 0])}'))
+    assert report["area"] > 0 and report["sliding"] > 0
+    assert abs(report["tangent"]) > 1e-3 * report["area"]  # a derivative, not round-off
+    np.testing.assert_allclose(report["tangent"], report["fd"], rtol=1e-4)  # 9.5e-6 measured
     assert len(shown(notebook, "image/png")) == 1
