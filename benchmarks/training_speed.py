@@ -20,12 +20,14 @@ relative criteria at the same level), and the script prints
 
 Regimes (``--regime``): ``kind`` (P_max = 2, gamma_n' = 50, gamma_t' = 25, frictionless
 walls: the regime of ``compare_lammps.py --part cycle``) and ``damped`` (P_max = 10,
-gamma_n' = gamma_t' = 2000, mu_wall = 0.1: close to a LAMMPS user's input).
+gamma_n' = gamma_t' = 2000, mu_wall = 0.1: close to a LAMMPS user's input), and
+``damped-light``: the damped regime with the kind regime's dashpots (gamma_n' = 50,
+gamma_t' = 25), to tell what the dashpots alone cost FIRE.
 
 Usage::
 
     python benchmarks/training_speed.py --members 10 --n 256 --cycles 5 --regime kind
-    python benchmarks/training_speed.py --regime damped --method damped --no-lammps
+    python benchmarks/training_speed.py --regime damped --method fire,damped   # both, one LAMMPS
 
 Reduced units: length = small-disk diameter, mass = disk mass.
 """
@@ -54,12 +56,14 @@ from jaxgran.build import build_packings  # noqa: E402
 REGIMES = {
     "kind": dict(contact=dict(gamma_n=50.0, gamma_t=25.0, mu_wall=0.0), p_max=2.0),
     "damped": dict(contact=dict(gamma_n=2000.0, gamma_t=2000.0, mu_wall=0.1), p_max=10.0),
+    # the damped regime with the kind regime's dashpots: what the dashpots alone cost FIRE
+    "damped-light": dict(contact=dict(gamma_n=50.0, gamma_t=25.0, mu_wall=0.1), p_max=10.0),
 }
 
 
-def configuration(args) -> jg.Config:
+def configuration(args, method: str) -> jg.Config:
     regime = REGIMES[args.regime]
-    relax = dict(method=args.method)
+    relax = dict(method=method)
     if args.dt is not None:
         relax["dt"] = args.dt
     if args.global_damping is not None:
@@ -121,47 +125,54 @@ def main():
     parser.add_argument("--n", type=int, default=256)
     parser.add_argument("--cycles", type=int, default=5)
     parser.add_argument("--regime", choices=sorted(REGIMES), default="kind")
-    parser.add_argument("--method", choices=["fire", "damped"], default="fire")
+    parser.add_argument("--method", default="fire",
+                        help="jaxgran's relaxation: fire, damped, both as fire,damped, or "
+                             "none (LAMMPS alone)")
     parser.add_argument("--dt", type=float, default=None, help="[relax].dt (of the bound)")
     parser.add_argument("--global-damping", type=float, default=None)
     parser.add_argument("--mu", type=float, default=0.1)
     parser.add_argument("--no-lammps", action="store_true")
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
-    config = configuration(args)
+    methods = [] if args.method == "none" else args.method.split(",")
+    if not set(methods) <= {"fire", "damped"}:
+        parser.error(f"--method {args.method}: give fire, damped, fire,damped or none")
+    configs = {m: configuration(args, m) for m in methods or ["fire"]}
     print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
           f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "
           f"jaxgran relaxation {args.method}", flush=True)
     t = time.perf_counter()
-    packings = build_packings(config)
+    base = configs[(methods or ["fire"])[0]]  # the protocol and packings are the same for all
+    packings = build_packings(base)
     packing_s = time.perf_counter() - t
-    figures = dict(args=vars(args), packing_s=packing_s,
-                   jaxgran=jaxgran_part(config, args.cycles))
-    j = figures["jaxgran"]
+    figures = dict(args=vars(args), packing_s=packing_s)
     print(f"  making the {args.members} starting packings: {packing_s:.1f} s, before the "
           f"timings (LAMMPS is handed them; each jaxgran run below makes them again, with "
           f"their compilation cached: a fresh process pays up to this much more for cycle 1)")
-    print(f"  jaxgran: cycle 1 {j['first_s']:.1f} s (compilation included), cycles "
-          f"2-{args.cycles} {j['rest_s']:.1f} s; iterations per relaxation mean "
-          f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "
-          f"{j['iterations_max']}; idle fraction {j['idle_fraction']:.3f}; "
-          f"{j['not_converged']} of {j['relaxations']} not converged", flush=True)
+    for m in methods:
+        figures[f"jaxgran_{m}"] = j = jaxgran_part(configs[m], args.cycles)
+        print(f"  jaxgran ({m}): cycle 1 {j['first_s']:.1f} s (compilation included), cycles "
+              f"2-{args.cycles} {j['rest_s']:.1f} s; iterations per relaxation mean "
+              f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "
+              f"{j['iterations_max']}; idle fraction {j['idle_fraction']:.3f}; "
+              f"{j['not_converged']} of {j['relaxations']} not converged", flush=True)
     if not args.no_lammps:
-        figures["lammps"] = lammps_part(config, packings, args.cycles)
-        lm = figures["lammps"]
+        figures["lammps"] = lm = lammps_part(base, packings, args.cycles)
         print(f"  LAMMPS:  cycle 1 {lm['first_s']:.1f} s, cycles 2-{args.cycles} "
               f"{lm['rest_s']:.1f} s (2 processes; wall {lm['wall_s']:.1f} s; all converged: "
               f"{lm['converged']})")
-        print(f"  ratio LAMMPS / jaxgran: cycle 1 {lm['first_s'] / j['first_s']:.2f}, "
-              f"trained cycles {lm['rest_s'] / j['rest_s']:.2f}")
+        for m in methods:
+            j = figures[f"jaxgran_{m}"]
+            print(f"  ratio LAMMPS / jaxgran ({m}): cycle 1 {lm['first_s'] / j['first_s']:.2f}, "
+                  f"trained cycles {lm['rest_s'] / j['rest_s']:.2f}")
     for n in range(args.cycles):
-        line = (f"  n = {n + 1}: A_n jaxgran {mean_se(np.array(j['area'])[:, n])}, "
-                f"Phi_n(P_max) {mean_se(np.array(j['phi'])[:, n])}")
+        parts = [f"{m} {mean_se(np.array(figures[f'jaxgran_{m}']['area'])[:, n])}, "
+                 f"{mean_se(np.array(figures[f'jaxgran_{m}']['phi'])[:, n])}" for m in methods]
         if "lammps" in figures:
             lm = figures["lammps"]
-            line += (f" | LAMMPS {mean_se(np.array(lm['area'])[:, n])}, "
-                     f"{mean_se(np.array(lm['phi'])[:, n])}")
-        print(line)
+            parts.append(f"LAMMPS {mean_se(np.array(lm['area'])[:, n])}, "
+                         f"{mean_se(np.array(lm['phi'])[:, n])}")
+        print(f"  n = {n + 1}: A_n, Phi_n(P_max): " + " | ".join(parts))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(figures, fh, indent=1, default=float)
