@@ -63,7 +63,8 @@ REGIMES = {
 
 def configuration(args, method: str) -> jg.Config:
     regime = REGIMES[args.regime]
-    relax = dict(method=method)
+    relax = dict(method="fire", fire_dashpots=False) if method == "fire-nodashpots" else \
+        dict(method=method)
     if args.dt is not None:
         relax["dt"] = args.dt
     if args.global_damping is not None:
@@ -126,8 +127,9 @@ def main():
     parser.add_argument("--cycles", type=int, default=5)
     parser.add_argument("--regime", choices=sorted(REGIMES), default="kind")
     parser.add_argument("--method", default="fire",
-                        help="jaxgran's relaxation: fire, damped, both as fire,damped, or "
-                             "none (LAMMPS alone)")
+                        help="jaxgran's relaxation: fire, fire-nodashpots (FIRE without the "
+                             "contact dashpots in its dynamics), damped, several as "
+                             "fire,damped, or none (LAMMPS alone)")
     parser.add_argument("--dt", type=float, default=None, help="[relax].dt (of the bound)")
     parser.add_argument("--global-damping", type=float, default=None)
     parser.add_argument("--mu", type=float, default=0.1)
@@ -135,8 +137,9 @@ def main():
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
     methods = [] if args.method == "none" else args.method.split(",")
-    if not set(methods) <= {"fire", "damped"}:
-        parser.error(f"--method {args.method}: give fire, damped, fire,damped or none")
+    if not set(methods) <= {"fire", "fire-nodashpots", "damped"}:
+        parser.error(f"--method {args.method}: give fire, fire-nodashpots, damped, a comma "
+                     f"list of them or none")
     configs = {m: configuration(args, m) for m in methods or ["fire"]}
     print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
           f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "

@@ -64,20 +64,23 @@ def dtype_of(config: Config):
 
 
 def build(config: Config, packings: list | None = None, *,
-          member_params: list | None = None) -> Run:
+          member_params: list | None = None, bound: float | None = None) -> Run:
     """Assemble the run of ``config`` (``packings``: use these instead of building them).
 
     ``member_params``: one ``ContactParams`` per packing (from :func:`build_model` of each
     member's configuration) instead of ``[contact]``'s one set; ``Run.params`` is then
     their stack and the time step is sized for the stiffest member (:func:`stiffest_params`).
     The contact law itself (``normal``, ``friction``) is ``config``'s for every member.
+    ``bound``: the Verlet bound to scale ``[relax].dt`` from instead of computing it (a
+    resumed run keeps the one its header recorded, so that it resumes bit for bit when a
+    later jaxgran computes the bound differently).
     """
     packings = build_packings(config) if packings is None else packings
     model, params = build_model(config)
     shared, sizing = params, params
     if member_params is not None:
         params, shared, sizing = stack(member_params), None, stiffest_params(member_params)
-    relaxation, bound = build_relaxation(config, model, sizing, packings)
+    relaxation, bound = build_relaxation(config, model, sizing, packings, bound)
     pair_fns, system, state = prepare_ensemble(model, shared, packings, dtype=dtype_of(config),
                                                skin=config.run.skin,
                                                member_params=member_params)
@@ -154,12 +157,15 @@ def build_protocol(config: Config, lengths, relaxation):
     return protocol, params
 
 
-def build_relaxation(config: Config, model, params, packings):
-    """The FIRE or damped-MD configuration and the Verlet bound it was scaled from."""
+def build_relaxation(config: Config, model, params, packings, bound: float | None = None):
+    """The FIRE or damped-MD configuration and the Verlet bound it was scaled from
+    (``bound``: this one instead of :func:`~jaxgran.integrate.critical_time_step`'s)."""
     r, p_max = config.relax, config.protocol.p_max
     particles = make_particles(np.concatenate([q.radius for q in packings]),
                                np.concatenate([q.mass for q in packings]))
-    bound = critical_time_step(model, params, particles, r.overlap)
+    dashpots = r.fire_dashpots or r.method != "fire"
+    if bound is None:
+        bound = critical_time_step(model, params, particles, r.overlap, dashpots=dashpots)
     # The absolute criteria are on the scale of the loading (a contact force of P_max times
     # a small diameter, its elastic energy ~ that force times the overlap), so that the
     # loose states near P = 0 are judged as strictly as the loaded ones, not infinitely so.
@@ -171,5 +177,5 @@ def build_relaxation(config: Config, model, params, packings):
     dt = r.dt * bound
     if r.method == "fire":
         return FireConfig(dt_start=dt / r.fire_ramp, dt_max=dt, n_delay=r.fire_delay,
-                          tolerance=tolerance), bound
+                          tolerance=tolerance, dashpots=dashpots), bound
     return DampedConfig(dt=dt, global_damping=r.global_damping, tolerance=tolerance), bound

@@ -68,7 +68,7 @@ def preflight(config, packings=None) -> list[str]:
 
         radius = packing_radii(config)
         lengths = box_lengths(radius, config.packing.phi, config.packing.aspect)[None]
-    notes = [check_strain_step(config, lengths)]
+    notes = [check_strain_step(config, lengths), check_fire_damping(config, radius)]
     check_loading_overlap(config, radius)
     check_float32_tolerance(config, lengths, radius)
     for path, packing in zip(config.packing.files, packings or ()):
@@ -92,6 +92,35 @@ def check_strain_step(config, lengths) -> str | None:
                 f"in docs/accuracy.md (up to {MEASURED_STRAIN_STEP:g}, where A_n is already "
                 f"off by a factor ~3): expect loop areas far from converged")
     return None
+
+
+#: FIRE under dashpots whose damped Verlet bound is below this fraction of the undamped
+#: one is warned about: at 0.35 (gamma' = 2000) it took 25 to 50 times the iterations.
+HEAVY_DAMPING = 0.7
+
+
+def check_fire_damping(config, radius) -> str | None:
+    """A warning when FIRE relaxes under heavy contact dashpots (``[relax].fire_dashpots``
+    true and the dashpots cut the Verlet bound below :data:`HEAVY_DAMPING` of the undamped
+    one), naming the key that makes it fast; else None."""
+    r = config.relax
+    if r.method != "fire" or not r.fire_dashpots:
+        return None
+    from jaxgran.build import build_model
+    from jaxgran.integrate import critical_time_step
+    from jaxgran.particles import make_particles
+
+    model, params = build_model(config)
+    particles = make_particles(np.asarray(radius, float))
+    damped = critical_time_step(model, params, particles, r.overlap)
+    free = critical_time_step(model, params, particles, r.overlap, dashpots=False)
+    if damped >= HEAVY_DAMPING * free:
+        return None
+    return (f"[contact].gamma_n = {config.contact.gamma_n:g}, gamma_t = "
+            f"{config.contact.gamma_t:g}: the dashpots cut the stable FIRE step to "
+            f"{damped / free:.2f} of the undamped one and slow FIRE many times over "
+            f"(docs/performance.md 2b); set [relax].fire_dashpots = false to relax without "
+            f"them (the same equilibria, a different path)")
 
 
 def loading_overlap(config, radius) -> float:

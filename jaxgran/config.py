@@ -254,6 +254,10 @@ class RelaxSection:
         grow (and during which it does not shrink).
       fire_ramp: FIRE's first step of each relaxation is its largest (``dt``) divided by
         this; 1 starts at the largest step, with no ramp.
+      fire_dashpots: whether FIRE's dynamics includes the contact dashpots (true, default).
+        False relaxes under the elastic and Coulomb forces only, with ``dt`` a fraction of
+        the undamped bound: the same equilibria, a different path. Under heavy damping
+        (gamma' ~ 2000) it is many times faster (docs/performance.md 2b).
     """
 
     method: str = "fire"
@@ -267,6 +271,7 @@ class RelaxSection:
     allow_large_overlaps: bool = False
     fire_delay: int = 20
     fire_ramp: float = 6.0
+    fire_dashpots: bool = True
 
     def validate(self):
         check(self.method in ("fire", "damped"), "[relax].method", self.method,
@@ -288,6 +293,10 @@ class RelaxSection:
               self.max_steps, "must be an integer >= 1")
         check(isinstance(self.allow_large_overlaps, bool), "[relax].allow_large_overlaps",
               self.allow_large_overlaps, "must be true or false")
+        check(isinstance(self.fire_dashpots, bool), "[relax].fire_dashpots",
+              self.fire_dashpots, "must be true or false")
+        check(self.fire_dashpots or self.method == "fire", "[relax].fire_dashpots",
+              self.fire_dashpots, 'applies to method = "fire" only: remove it')
 
 
 @dataclasses.dataclass(frozen=True)

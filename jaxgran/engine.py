@@ -67,7 +67,8 @@ def check_relax_config(model, config, system: System, overlap: float) -> None:
 
     For a batch the bound is taken over its stiffest parameters and extreme disks.
     """
-    _check_dt(model, system, relax_time_step(config), overlap)
+    _check_dt(model, system, relax_time_step(config), overlap,
+              dashpots=getattr(config, "dashpots", True))
 
 
 def relax_time_step(config) -> float:
@@ -75,14 +76,15 @@ def relax_time_step(config) -> float:
     return config.dt_max if isinstance(config, FireConfig) else config.dt
 
 
-def time_step_bound(model, system: System, overlap: float) -> float:
+def time_step_bound(model, system: System, overlap: float, *, dashpots: bool = True) -> float:
     """The Verlet bound at ``overlap`` of the stiffest parameters and extreme disks of
-    ``system`` (one configuration or a stacked batch), host side."""
-    return critical_time_step(model, *_stiffest(system), overlap)
+    ``system`` (one configuration or a stacked batch), host side; ``dashpots``: whether
+    the dynamics includes the contact dashpots."""
+    return critical_time_step(model, *_stiffest(system), overlap, dashpots=dashpots)
 
 
-def _check_dt(model, system: System, dt: float, overlap: float) -> None:
-    check_time_step(dt, model, *_stiffest(system), overlap)
+def _check_dt(model, system: System, dt: float, overlap: float, *, dashpots=True) -> None:
+    check_time_step(dt, model, *_stiffest(system), overlap, dashpots=dashpots)
 
 
 def _stiffest(system: System):
@@ -143,7 +145,8 @@ def _raise_on_status(codes, result, config, model, system, start):
         where = "force, position or velocity" + (f" in member {k}" if codes.size > 1 else "")
         raise st.NonFiniteError(st.non_finite_message(
             where, int(iterations), overlap, dt,
-            bound=time_step_bound(model, jax.tree_util.tree_map(one, system), overlap)))
+            bound=time_step_bound(model, jax.tree_util.tree_map(one, system), overlap,
+                                  dashpots=getattr(config, "dashpots", True))))
 
 
 def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> PairList:

@@ -163,20 +163,28 @@ def verlet_step_batch(model, pair_fns, system: System, state: State, dt, global_
 
 
 def critical_time_step(model: ContactModel, params: ContactParams, particles: Particles,
-                       overlap: float) -> float:
-    """Stability bound 2 / omega_max of Verlet for the stiffest single contact (host side).
+                       overlap: float, *, dashpots: bool = True) -> float:
+    """Stability bound of Verlet for the stiffest single contact (host side).
 
     Bounded over every disk–disk and disk–wall contact at ``overlap``: normal stiffness dF/d delta = 1.5 k_n' sqrt(R delta) (Hertz) or k_n' (Hooke), over
     m_eff; the tangential mode couples sliding and rolling, 1/m + R^2/I = 3/m per disk, so
-    omega_t^2 = 3 k_t' a / m_eff. Disks with many contacts are stiffer than one contact:
-    production runs use a fraction (0.05 to 0.2) of this bound.
+    omega_t^2 = 3 k_t' a / m_eff. A dashpot lowers the bound of an explicit step: with the
+    damping ratio zeta = gamma' a / (2 omega) (normal) or 3 gamma_t' a / (2 omega_t)
+    (tangential), dt < (2 / omega) (sqrt(1 + zeta^2) - zeta) for each mode. At the seed's
+    gamma' of 50 this is 1-3 % below 2 / omega; at gamma' = 2000 the tangential mode's bound
+    is 0.3 of the undamped one. Disks with many contacts are stiffer than one contact:
+    production runs use a fraction (0.05 to 0.5) of this bound.
 
     Args:
       overlap: the largest overlap the run will see (reduced units).
+      dashpots: whether the dynamics includes the contact dashpots (``False``: FIRE with
+        ``dashpots=False``, whose bound is the undamped 2 / omega).
     """
     radius = np.asarray(particles.radius, float)
     mass = np.asarray(particles.mass, float)
     k_n, k_t = float(params.k_n), float(params.k_t)
+    gamma_n = float(params.gamma_n) if dashpots else 0.0
+    gamma_t = float(params.gamma_t) if dashpots else 0.0
     # A bound over all contacts: the largest radius in sqrt(delta R) with the lightest
     # disk-disk effective mass m_min / 2.
     r_max = radius.max()
@@ -187,21 +195,32 @@ def critical_time_step(model: ContactModel, params: ContactParams, particles: Pa
     else:
         a = 1.0
         k_normal = k_n
-    omega_sq = k_normal / m_eff
+    # (omega^2, 2 zeta omega) of each mode
+    modes = [(k_normal / m_eff, gamma_n * a)]
     if model.friction:
-        omega_sq = max(omega_sq, 3.0 * k_t * a / m_eff)
+        modes.append((3.0 * k_t * a / m_eff, 3.0 * gamma_t * a))
+    bounds = [_damped_bound(omega_sq, rate) for omega_sq, rate in modes]
+    return float(min(bounds))
+
+
+def _damped_bound(omega_sq: float, rate: float) -> float:
+    """(2 / omega) (sqrt(1 + zeta^2) - zeta) for x'' = -omega^2 x - rate x', zeta =
+    rate / (2 omega); written as 2 / (omega (sqrt(1 + zeta^2) + zeta)) to keep its digits."""
     if omega_sq <= 0:
         return float("inf")
-    return 2.0 / float(np.sqrt(omega_sq))
+    omega = float(np.sqrt(omega_sq))
+    zeta = max(rate, 0.0) / (2.0 * omega)
+    return 2.0 / (omega * (float(np.sqrt(1.0 + zeta * zeta)) + zeta))
 
 
-def check_time_step(dt: float, model, params, particles, overlap: float) -> float:
-    """Refuse a ``dt`` above the stability bound; returns the bound.
+def check_time_step(dt: float, model, params, particles, overlap: float, *,
+                    dashpots: bool = True) -> float:
+    """Refuse a ``dt`` above the stability bound (:func:`critical_time_step`); returns it.
 
     Raises:
       ValueError: naming the bound and the overlap it was computed at.
     """
-    bound = critical_time_step(model, params, particles, overlap)
+    bound = critical_time_step(model, params, particles, overlap, dashpots=dashpots)
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"time step dt={dt!r} must be finite and > 0")
     if dt > bound:

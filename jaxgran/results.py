@@ -208,7 +208,10 @@ class Results:
                              f"delete it or choose another folder") from exc
         if header["version"] < 3:  # rows and keys counted cycles from 0
             rows, keys = _cycles_from_one(rows, keys)
-            header = dict(header, cycle_numbering=CYCLE_NUMBERING)
+            # the header now describes the renumbered rows: saved again, it is a version-3
+            # file (a version-2 label would renumber them a second time on the next load)
+            header = dict(header, version=VERSION, cycle_numbering=CYCLE_NUMBERING,
+                          renumbered_from_version=header["version"])
         return cls(header=header, rows=rows, table=table, contact_keys=keys,
                    checkpoint=checkpoint or None)
 

@@ -104,10 +104,15 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     t0 = time.time()
     say = (stream or sys.stderr).write if progress else (lambda text: None)
     say(building_message(config, given=packings is not None))
-    r = build(config, packings, member_params=member_params)
+    # a resumed run keeps the time step it started with (bit for bit, whatever bound this
+    # jaxgran would compute)
+    kept = None if previous is None else previous.header.get("relaxation", {}).get(
+        "verlet_bound")
+    r = build(config, packings, member_params=member_params, bound=kept)
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
-    bound_at = lambda overlap: time_step_bound(r.model, r.system, overlap)  # noqa: E731
+    bound_at = lambda overlap: time_step_bound(  # noqa: E731
+        r.model, r.system, overlap, dashpots=getattr(r.relaxation, "dashpots", True))
     header.pop("stopped", None)  # set when a run stops with an error; a resume goes on
     if member_params is not None:  # the contact constants [contact] does not say
         header["member_params"] = [{k: float(v) for k, v in vars(p).items()}
@@ -139,7 +144,8 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     shown = Progress(n_cycles, config.protocol.p_max, first_cycle=first, stream=stream,
                      enabled=progress)
     if previous is not None and progress:
-        shown.stream.write(f"resuming {out} after cycle {first}\n")
+        shown.stream.write(f"resuming {out} after cycle {first}, with the time step it "
+                           f"started with ({relax_time_step(r.relaxation):.4g})\n")
     say(f"built in {time.time() - t0:.0f} s; compiling the training loop (the first "
         f"progress line follows its first chunk)\n")
     snapshots = out / "snapshots" if (out is not None and config.output.snapshots) else None

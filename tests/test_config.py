@@ -41,6 +41,9 @@ def test_toml_values_are_read(tmp_path):
     ("[contact]\nconvention = \"LAMMPS\"\n", r"\[contact\]\.convention.*\"lammps\""),
     ("[relax]\nfire_delay = 2.5\n", r"\[relax\]\.fire_delay.*integer"),
     ("[relax]\nfire_ramp = 0.5\n", r"\[relax\]\.fire_ramp.*>= 1"),
+    ("[relax]\nfire_dashpots = 0\n", r"\[relax\]\.fire_dashpots.*true or false"),
+    ("[relax]\nmethod = \"damped\"\nfire_dashpots = false\n",
+     r"\[relax\]\.fire_dashpots.*\"fire\" only"),
     ("[run]\nmembers = 2.5\n", r"\[run\]\.members"),
 ])
 def test_bad_input_is_an_error_naming_the_key(tmp_path, text, named):
@@ -80,6 +83,30 @@ def test_the_fire_constants_reach_the_relaxation():
         fire, _ = build_relaxation(config, model, params, packings)
         assert fire.n_delay == config.relax.fire_delay
         assert fire.dt_start == fire.dt_max / config.relax.fire_ramp
+
+
+def test_fire_without_dashpots_is_sized_from_the_undamped_bound():
+    """[relax].fire_dashpots = false reaches FireConfig, and its dt is the fraction
+    [relax].dt of the undamped bound; with them, of the (smaller) damped one. A resumed
+    run's recorded bound replaces the computed one."""
+    import jaxgran as jg
+    from jaxgran.build import build_model, build_relaxation
+
+    packings = [jg.random_packing(16, phi=0.7, seed=0)]
+    config = Config().replace(contact={"gamma_n": 2000.0, "gamma_t": 2000.0})
+    model, params = build_model(config)
+    particles = packings[0].particles()
+    damped, bound = build_relaxation(config, model, params, packings)
+    free, free_bound = build_relaxation(config.replace(relax={"fire_dashpots": False}), model,
+                                        params, packings)
+    assert damped.dashpots and not free.dashpots
+    overlap = config.relax.overlap
+    assert bound == jg.critical_time_step(model, params, particles, overlap)
+    assert free_bound == jg.critical_time_step(model, params, particles, overlap,
+                                               dashpots=False)
+    assert free.dt_max == config.relax.dt * free_bound > 2 * damped.dt_max
+    kept, kept_bound = build_relaxation(config, model, params, packings, bound=0.01)
+    assert kept_bound == 0.01 and kept.dt_max == config.relax.dt * 0.01
 
 
 def test_replace_validates():

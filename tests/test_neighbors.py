@@ -48,9 +48,11 @@ def test_rebuild_schedules_match_all_pairs_reference(packing):
     assert (sliding > 0).sum() > 500  # and many slip
     assert 2 <= int(skin[0].pairs.rebuilds) < steps // 10
     assert int(always[0].pairs.rebuilds) == steps
+    # the lists sum the same forces in other orders: round-off of the values' size,
+    # grown over 1000 steps of frictional MD
     for other in (skin, always):
-        assert np.max(np.abs(other[3] - ref[3])) < 1e-12
-        assert np.max(np.abs(other[4] - ref[4])) < 1e-12
+        for k in (3, 4):
+            assert np.max(np.abs(other[k] - ref[k])) < 1e-12 * max(1.0, np.abs(ref[k]).max())
         np.testing.assert_array_equal(other[1], ref[1])
 
 

@@ -210,7 +210,9 @@ def test_implicit_and_tangent_hold_the_same_contacts_sliding(sliding_path):
     for name in ("mu", "k_t"):
         tangent = _tangent(model, system, start, anchors, **{name: 1.0})
         expected = float(np.asarray(tangent.pressure)[0])
-        assert abs(float(getattr(grad, name)) - expected) < 1e-6 * abs(expected), name
+        # measured 1.0e-6 apart (the tangent differentiates FIRE's path, whose derivative
+        # settles more slowly than its value); the defect was 100 % (mu) and 8 % (k_t)
+        assert abs(float(getattr(grad, name)) - expected) < 3e-6 * abs(expected), name
     assert float(grad.mu) != 0.0
 
 

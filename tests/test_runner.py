@@ -71,6 +71,13 @@ def test_a_version_2_file_is_read_with_cycles_from_one(straight, tmp_path):
     np.testing.assert_array_equal(jg.protocol.cycle_table(back.rows, back.contact_keys)["area"],
                                   jg.protocol.cycle_table(results.rows,
                                                           results.contact_keys)["area"])
+    # saved again (as a resumed run saves it), it stays numbered from 1
+    back.save(tmp_path)
+    again = Results.load(tmp_path)
+    assert again.header["version"] == results.header["version"]
+    np.testing.assert_array_equal(again.rows["cycle"], results.rows["cycle"])
+    assert [[(c, l) for c, l, _ in e] for e in again.contact_keys] == [
+        [(c, l) for c, l, _ in e] for e in results.contact_keys]
 
 
 def test_phi_max_is_interpolated_at_p_max(straight):
@@ -111,6 +118,25 @@ def test_resume_continues_exactly(straight, tmp_path):
     # a finished run is returned as it is, not recomputed
     again = run(TINY, tmp_path, progress=False)
     assert again.header["wall_time_s"] == resumed.header["wall_time_s"]
+
+
+@pytest.mark.integration  # one more cycle of the tiny run, compiled for its time step
+def test_a_resumed_run_keeps_the_time_step_it_started_with(straight, tmp_path):
+    """The header's Verlet bound, not this jaxgran's, sizes a resumed run's time step (a
+    later jaxgran that computes the bound differently resumes an older run bit for bit)."""
+    import io
+
+    _, whole = straight
+    relaxation = dict(whole.header["relaxation"])
+    relaxation["verlet_bound"] *= 0.8
+    Results(header=dict(whole.header, relaxation=relaxation), rows=whole.rows,
+            table=whole.table, checkpoint=whole.checkpoint,
+            contact_keys=whole.contact_keys).save(tmp_path)
+    stream = io.StringIO()
+    more = run(TINY.replace(protocol={"n_cycles": 3}), tmp_path, stream=stream)
+    kept = TINY.relax.dt * relaxation["verlet_bound"]
+    assert f"with the time step it started with ({kept:.4g})" in stream.getvalue()
+    assert more.cycles_done == 3 and more.header["relaxation"] == relaxation
 
 
 def test_resume_after_any_chunk_is_bit_identical(straight, tmp_path, monkeypatch):

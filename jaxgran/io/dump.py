@@ -7,9 +7,11 @@ since its last frame, because it is done, gets none). Each frame goes to ``DIR/d
 - ``member_KK.lammpstrj``: a LAMMPS ``dump custom`` frame, ``ITEM: ATOMS id type x y z vx
   vy vz fx fy fz omegaz tqz radius`` (ids from 1 in the packing's order; type 1, 2, … by
   increasing radius; z = 0; the walls are the fixed ``ff`` box bounds). OVITO, ASE
-  (``format="lammps-dump-text"``) and LAMMPS's ``read_dump`` read it. Forces are the
-  contact forces at the frame's positions; during a FIRE relaxation the velocities are
-  FIRE's (fictitious dynamics), during damped MD they are the MD velocities.
+  (``format="lammps-dump-text"``) and LAMMPS's ``read_dump`` read it. Forces and torques
+  are evaluated at the frame's positions and velocities with the stored tangential
+  history (no history update), as are the contacts below, so the contacts add up to them;
+  during a FIRE relaxation the velocities are FIRE's (fictitious dynamics; its own step
+  evaluated the dashpots at the velocity of its move), during damped MD the MD velocities.
 - ``member_KK.contacts``: the disk–disk contacts of the same frames as a LAMMPS ``dump
   local`` (``ITEM: ENTRIES id1 id2 fn ft fx fy overlap``): normal and tangential force
   magnitudes, the force on ``id1`` as a vector, and the overlap, evaluated at the frame's
@@ -38,11 +40,15 @@ INDEX_FIELDS = ("member", "timestep", "cycle", "leg", "pressure", "phi", "atoms_
 
 @functools.lru_cache(maxsize=None)
 def _contacts_fn(model):
-    """Jitted, vmapped over members: per pair slot (touching, F_n, F_t, force on i, overlap)."""
+    """Jitted, vmapped over members: per pair slot (touching, F_n, F_t, force on i,
+    overlap), and the disks' forces and torques, all from one evaluation at the frame's
+    positions and velocities with the stored history (dt = 0), so that the contacts add up
+    to the disks' forces."""
     import jax  # here, so that reading a dump needs no jax
 
     from jaxgran.contact import tangent
     from jaxgran.forces import pair_contacts
+    from jaxgran.integrate import evaluate
 
     def one(system, state):
         geometry, law = pair_contacts(model, system.params, system.particles, state.position,
@@ -50,7 +56,9 @@ def _contacts_fn(model):
                                       state.pairs.idx, state.pairs.history, 0.0)
         force = (law.normal_force[..., None] * geometry.normal
                  + law.tangential_force[..., None] * tangent(geometry.normal))
-        return geometry.touching, law.normal_force, law.tangential_force, force, geometry.overlap
+        disks = evaluate(model, system, state, state.pairs, 0.0)
+        return (geometry.touching, law.normal_force, law.tangential_force, force,
+                geometry.overlap, disks.force, disks.torque)
     return jax.jit(jax.vmap(one))
 
 
@@ -109,10 +117,11 @@ class TrajectoryDump:
         if not moved:
             return 0
         state, system = members.loop.state, members.system
-        touching, fn, ft, force, overlap = (np.asarray(a) for a in
-                                            _contacts_fn(self.model)(system, state))
+        touching, fn, ft, force, overlap, disk_force, disk_torque = (
+            np.asarray(a) for a in _contacts_fn(self.model)(system, state))
         arrays = {name: np.asarray(getattr(state, name)) for name in
-                  ("position", "velocity", "angular_velocity", "force", "torque")}
+                  ("position", "velocity", "angular_velocity")}
+        arrays.update(force=disk_force, torque=disk_torque)
         idx = np.asarray(state.pairs.idx)
         lo, hi = np.asarray(system.walls.lo), np.asarray(system.walls.hi)
         clock = getattr(members.pstate, "training", members.pstate)

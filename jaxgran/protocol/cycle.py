@@ -160,7 +160,8 @@ def member_error(model, relax_config, protocol, params, members, *,
     pstate, last = pick(members.pstate), pick(members.last)
     if code == NON_FINITE:
         overlap = float(member_overlaps(members.base_state, members.base_system)[k])
-        bound = time_step_bound(model, pick(members.base_system), overlap)
+        bound = time_step_bound(model, pick(members.base_system), overlap,
+                                dashpots=getattr(relax_config, "dashpots", True))
         clock = getattr(pstate, "training", pstate)  # a wrapper's (readout) holds it
         cycle, leg = int(getattr(clock, "cycle", -1)), int(getattr(clock, "leg", -1))
         where = (f"state of member {k} in cycle {cycle + 1}, "

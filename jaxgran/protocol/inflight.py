@@ -159,7 +159,7 @@ def init_member(model, relaxer, protocol, params, system, state, first_cycle, *,
                 rows: int, turns: int) -> Member:
     """A member ready to start: step 0 (relax the start in place) when ``first_cycle`` is
     0, else the first compression step from ``state`` (the end of a finished cycle)."""
-    forces = evaluate(model, system, state, state.pairs, 0.0)
+    forces = evaluate(model, relaxer.dynamics(system), state, state.pairs, 0.0)
     state = replace(state, force=forces.force, torque=forces.torque)
     loop = relaxer.start(system, state, forces)
     pstate, displacement = protocol.init(params, first_cycle)
@@ -291,10 +291,15 @@ def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
         velocity = select(shaking, drifted[1], velocity)
         omega = select(shaking, drifted[2], omega)
         dt = jnp.where(shaking, shake_dt, dt)
+    # the relaxation's forces: without the dashpots for FIRE with dashpots=False (a static
+    # choice), with them for the perturbation's MD steps
+    force_system = system if relaxer.dashpots else jax.vmap(relaxer.dynamics)(system)
+    if perturbs and not relaxer.dashpots:
+        force_system = select(shaking, system, force_system)
     pairs = pair_fns.update_batch(position, state.pairs, friction=model.friction)
     forces = jax.vmap(lambda sy, x, v, w, p, h, t: compute_forces(
         model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t))(
-        system, position, velocity, omega, pairs, state.wall_history, dt)
+        force_system, position, velocity, omega, pairs, state.wall_history, dt)
     landed = jax.vmap(relaxer.land)(system, relax_move, pairs, forces)
 
     def start(_):

@@ -113,7 +113,8 @@ def quasi_static_step_batch(model: ContactModel, pair_fns: PairListFns, config,
         displacement, system, state)
     members = run_to_idle(model, pair_fns, relaxer, protocol, displacement, members)
     system, state = members.base_system, members.base_state
-    forces = jax.vmap(lambda sy, s: evaluate(model, sy, s, s.pairs, 0.0))(system, state)
+    forces = jax.vmap(lambda sy, s: evaluate(model, relaxer.dynamics(sy), s, s.pairs, 0.0))(
+        system, state)
     result = jax.vmap(lambda sy, s, f, c, i: relax_result(sy, s, f, c, i, config.tolerance))(
         system, state, forces, members.loop.status, members.loop.iteration)
     return system, result

@@ -38,6 +38,13 @@ class FireConfig:
       alpha_start, f_alpha: initial mixing and its decay factor.
       n_negative_max: consecutive negative-power steps tolerated before giving up.
       tolerance: convergence criteria and ``max_steps``.
+      dashpots: whether FIRE's dynamics includes the contact dashpots. ``False`` relaxes
+        with the elastic and Coulomb forces only (FIRE's own velocity control is the
+        dissipation): under heavy damping (gamma' ~ 2000) a dashpot that opposes every
+        relative velocity keeps turning the power negative, and the damped Verlet bound is
+        a third of the undamped one. The relaxed states are equilibria of the same forces
+        (a dashpot force vanishes at rest); the path, and so the tangential histories,
+        differ. ``dt_max`` is then sized from the undamped bound.
     """
 
     dt_start: float
@@ -50,6 +57,7 @@ class FireConfig:
     f_alpha: float = 0.99
     n_negative_max: int = 2000
     tolerance: Tolerance = Tolerance()
+    dashpots: bool = True
 
     def __post_init__(self):
         if not 0 < self.dt_start <= self.dt_max:

@@ -15,7 +15,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import select
+from jaxgran._dataclass import replace, select
 from jaxgran.integrate import evaluate
 from jaxgran.relax.base import RelaxResult, finish, moved_state
 from jaxgran.relax.damped import DampedConfig, damped_land, damped_move, damped_start
@@ -51,6 +51,20 @@ class Method:
     def land(self, system, move, pairs, forces):
         return self._fns()[2](self.model, self.config, system, move, pairs, forces)
 
+    @property
+    def dashpots(self) -> bool:
+        """Whether the method's dynamics includes the contact dashpots."""
+        return getattr(self.config, "dashpots", True)
+
+    def dynamics(self, system):
+        """The system whose forces the method relaxes under: ``system`` itself, or with
+        the dashpots' gamma_n', gamma_t' set to 0 (FIRE with ``dashpots=False``)."""
+        if self.dashpots:
+            return system
+        p = system.params
+        return replace(system, params=replace(p, gamma_n=jnp.zeros_like(p.gamma_n),
+                                              gamma_t=jnp.zeros_like(p.gamma_t)))
+
 
 def method(model, config) -> Method:
     """The relaxation method of ``config`` (a ``FireConfig`` or a ``DampedConfig``)."""
@@ -72,6 +86,7 @@ def relax_one(model, pair_fns, config, system, state) -> RelaxResult:
       A :class:`RelaxResult`; check ``status`` (the host driver does).
     """
     m = method(model, config)
+    system = m.dynamics(system)
 
     def body(loop):
         move = m.move(system, loop)
@@ -87,6 +102,7 @@ def relax_one(model, pair_fns, config, system, state) -> RelaxResult:
 def relax_batch(model, pair_fns, config, system, state) -> RelaxResult:
     """:func:`relax_one` over a stacked ensemble, one rebuild decision per iteration."""
     m = method(model, config)
+    system = jax.vmap(m.dynamics)(system)
     running = lambda l: l.status == st.RUNNING  # noqa: E731
 
     def body(loop):
