@@ -224,15 +224,17 @@ def _arrays(packing) -> dict:
 def time_step(radius, mass, *, k_n, k_t, dt_fraction=0.1, overlap=0.01) -> float:
     """``dt_fraction`` times jaxgran's Verlet bound ``critical_time_step`` at ``overlap``.
 
-    The bound reads only ``k_n, k_t`` and ``radius, mass``; they are handed over as float64
-    numpy values, so ``dt`` does not depend on whether jax runs in float32 or float64.
+    The undamped bound (``dashpots=False``: LAMMPS's step has always been sized so; at
+    dt_fraction 0.1 it is stable under any dashpot of the regimes here) reads only ``k_n,
+    k_t`` and ``radius, mass``; they are handed over as float64 numpy values, so ``dt``
+    does not depend on whether jax runs in float32 or float64.
     """
     import jaxgran as jg
 
     params = types.SimpleNamespace(k_n=float(k_n), k_t=float(k_t))
     particles = types.SimpleNamespace(radius=np.asarray(radius, np.float64),
                                       mass=np.asarray(mass, np.float64))
-    bound = jg.critical_time_step(jg.ContactModel(), params, particles, overlap)
+    bound = jg.critical_time_step(jg.ContactModel(), params, particles, overlap, dashpots=False)
     return float(dt_fraction * bound)
 
 

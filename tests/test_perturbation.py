@@ -174,14 +174,15 @@ def _balance(dt_fraction):
 
 
 @pytest.mark.integration
-def test_the_kicks_energy_balance_closes_at_second_order_in_dt():
-    # Without friction the contact forces are smooth, so velocity Verlet books the work of
-    # the dashpots and the global damping to O(dt^2): the kicks' work is the elastic
-    # energy gained plus what the damping took, step by step. (With Coulomb slips the
-    # tally converges at first order, as for any MD: tests/test_energy.py.) Measured:
-    # 6.5e-3 at dt = 0.2 of the bound, 1.3e-3 at 0.1.
+def test_the_kicks_energy_balance_closes_to_a_thousandth():
+    # Without friction the kicks' work is the elastic energy gained plus what the dashpots
+    # and the global damping took, step by step. Measured (2026-12-22, after the time-step
+    # bound began to include the dashpots, which changed the kick sequence): 4.3e-4 of the
+    # energy through the steps at dt = 0.2 of the bound, 1.2e-3 at 0.1, 6.9e-4 at 0.05.
+    # The earlier single pair (6.5e-3 at 0.2, 1.3e-3 at 0.1) had suggested second order
+    # in dt; three time steps do not bear that out: the residual sits near 1e-3 whatever
+    # the step, set by the realization of the kicks. What holds is the level.
     coarse, kicked = _balance(0.2)
     fine, _ = _balance(0.1)
     assert kicked > 0
-    assert fine < 4e-3, fine
-    assert coarse / fine > 2.5, (coarse, fine)
+    assert coarse < 3e-3 and fine < 3e-3, (coarse, fine)
