@@ -2,9 +2,7 @@
 
 Numpy only. :func:`preflight` is what :func:`jaxgran.runner.run` calls before it builds
 anything: the strain step against the box, the overlap the loading implies, and the
-pressure of starting packings read from files. :func:`input_digest` and
-:func:`resume_mismatch` fingerprint the inputs of a run (sha256 of every packing file and
-of the effective configuration) so that a resume with changed inputs is refused.
+pressure of starting packings read from files.
 :func:`max_overlap` measures the largest overlap of a configuration from its contact list.
 
 Reduced units: length = small-disk diameter, so the limits below are in diameters.
@@ -12,8 +10,6 @@ Reduced units: length = small-disk diameter, so the limits below are in diameter
 
 from __future__ import annotations
 
-import hashlib
-import json
 import warnings
 
 import numpy as np
@@ -36,9 +32,7 @@ MAX_OVERLAP = 0.05
 #: (closer to p_max the relaxation decides).
 BALANCED = 1e-2
 START_MARGIN = 1.1
-#: Keys a resumed run may change: they change no number the run computes.
-RESUMABLE = (("protocol", "n_cycles"), ("relax", "allow_large_overlaps"),
-             ("output", "dump_every"))
+
 
 
 def preflight(config, packings=None) -> list[str]:
@@ -393,61 +387,3 @@ def _same_shape(config, packings) -> None:
                 f", but {config.packing.files[0]} holds {first.radius.size} in "
                 f"{np.round(first.hi - first.lo, 6).tolist()}: the members of [packing].files "
                 f"must have the same number of disks and box size")
-
-
-# --------------------------------------------------------------------------------------
-# the inputs of a run, fingerprinted
-# --------------------------------------------------------------------------------------
-
-
-def input_digest(config) -> dict:
-    """sha256 of the effective configuration (every key but :data:`RESUMABLE`) and of the
-    contents of every ``[packing].files`` entry, as recorded in the results header."""
-    return dict(config_sha256=_sha256(json.dumps(_resumable_view(config.to_dict()),
-                                                 sort_keys=True).encode()),
-                files=[dict(path=str(f), sha256=_file_sha256(f)) for f in config.packing.files])
-
-
-def resume_mismatch(header: dict, config) -> str | None:
-    """What differs between the run recorded in ``header`` and ``config``, or None.
-
-    Names the changed keys (``[contact].mu 0.1 -> 0.3``) or the packing file whose
-    contents changed. A header without a digest (an older jaxgran) is compared by keys.
-    """
-    from jaxgran.config import Config
-    from jaxgran.results import recorded_config
-
-    try:
-        before = Config.from_dict(recorded_config(header)).to_dict()  # defaults filled in
-    except ConfigError as err:
-        return f"its configuration is not valid in this jaxgran ({err})"
-    changed = [f"[{s}].{k} {before[s].get(k)!r} -> {v!r}"
-               for s, keys in _resumable_view(config.to_dict()).items()
-               for k, v in keys.items() if before[s].get(k) != v]
-    if changed:
-        return "changed " + ", ".join(changed)
-    recorded = header.get("inputs", {}).get("files", [])
-    for entry, now in zip(recorded, config.packing.files):
-        if entry.get("sha256") != _file_sha256(now):
-            return (f"the contents of packing file {now} changed since the run started "
-                    f"(sha256 {entry.get('sha256', '?')[:12]}... then, "
-                    f"{_file_sha256(now)[:12]}... now)")
-    return None
-
-
-def _resumable_view(data: dict) -> dict:
-    return {s: {k: v for k, v in keys.items() if (s, k) not in RESUMABLE}
-            for s, keys in data.items()}
-
-
-def _file_sha256(path) -> str:
-    try:
-        with open(path, "rb") as handle:
-            return hashlib.file_digest(handle, "sha256").hexdigest()
-    except OSError as err:
-        raise InputError(f"{path}: cannot be read ({err.strerror}); [packing].files must "
-                         f"name readable files") from None
-
-
-def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()

@@ -21,7 +21,7 @@ from jaxgran.contact import ContactModel
 from jaxgran.forces import ForceResult
 from jaxgran.integrate import check_time_step, critical_time_step, verlet_step
 from jaxgran.neighbors import Capacity, PairList, PairListFns
-from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one
+from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one, uses_dashpots
 from jaxgran.state import State, System
 from jaxgran import status as st
 
@@ -68,7 +68,7 @@ def check_relax_config(model, config, system: System, overlap: float) -> None:
     For a batch the bound is taken over its stiffest parameters and extreme disks.
     """
     _check_dt(model, system, relax_time_step(config), overlap,
-              dashpots=getattr(config, "dashpots", True))
+              dashpots=uses_dashpots(config))
 
 
 def relax_time_step(config) -> float:
@@ -146,7 +146,7 @@ def _raise_on_status(codes, result, config, model, system, start):
         raise st.NonFiniteError(st.non_finite_message(
             where, int(iterations), overlap, dt,
             bound=time_step_bound(model, jax.tree_util.tree_map(one, system), overlap,
-                                  dashpots=getattr(config, "dashpots", True))))
+                                  dashpots=uses_dashpots(config))))
 
 
 def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> PairList:

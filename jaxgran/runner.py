@@ -24,7 +24,8 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran.build import build, build_packings
-from jaxgran.checks import input_digest, preflight, resume_mismatch, start_above_error
+from jaxgran.checks import preflight, start_above_error
+from jaxgran.digest import input_digest, resume_mismatch
 from jaxgran.checks import non_finite_advice, time_step_error, watch_overlaps
 from jaxgran.checkpoint import checkpoint, restore_members
 from jaxgran.config import Config
@@ -32,6 +33,7 @@ from jaxgran.errors import ConfigError, InputError
 from jaxgran.engine import check_relax_config, relax_time_step
 from jaxgran.engine import time_step_bound
 from jaxgran.progress import Progress, building_message
+from jaxgran.relax import uses_dashpots
 from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, member_error, member_overlaps, progress_info
 from jaxgran.protocol.cycle import warn_flags
@@ -112,7 +114,7 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     check_relax_config(r.model, r.relaxation, r.system, config.relax.overlap)
     header = _header(config, r.packings, r.relaxation, r.bound, previous)
     bound_at = lambda overlap: time_step_bound(  # noqa: E731
-        r.model, r.system, overlap, dashpots=getattr(r.relaxation, "dashpots", True))
+        r.model, r.system, overlap, dashpots=uses_dashpots(r.relaxation))
     header.pop("stopped", None)  # set when a run stops with an error; a resume goes on
     if member_params is not None:  # the contact constants [contact] does not say
         header["member_params"] = [{k: float(v) for k, v in vars(p).items()}

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import checks
+from jaxgran import checks, digest
 from jaxgran.cli import main
 from jaxgran.config import Config, ConfigError
 from jaxgran.errors import InputError, UserError
@@ -521,7 +521,7 @@ def test_resume_with_the_same_inputs_is_accepted(done, folder):
     assert _digest(folder[0]) == folder[1]
     # the flag that only allows large overlaps may change on resume
     config = Config.from_toml(done[0] / "run.toml").replace(relax={"allow_large_overlaps": True})
-    assert checks.resume_mismatch(done[2].header, config) is None
+    assert digest.resume_mismatch(done[2].header, config) is None
 
 
 # --------------------------------------------------------------------------------------
@@ -571,7 +571,7 @@ def test_header_records_input_hashes(done):
     for entry, name in zip(inputs["files"], ("a.npz", "b.data")):
         assert entry["path"] == str(root / name)
         assert entry["sha256"] == hashlib.sha256((root / name).read_bytes()).hexdigest()
-    other = checks.input_digest(Config.from_toml(root / "run.toml").replace(contact={"mu": 0.2}))
+    other = digest.input_digest(Config.from_toml(root / "run.toml").replace(contact={"mu": 0.2}))
     assert other["config_sha256"] != inputs["config_sha256"]
     assert other["files"] == inputs["files"]
 

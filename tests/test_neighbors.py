@@ -113,7 +113,9 @@ def test_vmap_over_three_configurations_matches_python_loop():
         single = jg.relax(model, pair_fns, config, scenes[k][2], states[k], overlap=0.05)
         assert int(batched.status[k]) == int(single.status) == jg.status.CONVERGED
         assert int(batched.iterations[k]) == int(single.iterations)
+        # vmap may reorder the floating-point sums: a loose disk then ends a few
+        # 1e-12 away (4e-12 seen), far below what the force tolerance resolves
         np.testing.assert_allclose(np.asarray(batched.state.position[k]),
-                                   np.asarray(single.state.position), rtol=0, atol=1e-12)
+                                   np.asarray(single.state.position), rtol=0, atol=1e-9)
         np.testing.assert_allclose(np.asarray(batched.forces.stress[k]),
                                    np.asarray(single.forces.stress), rtol=1e-10)

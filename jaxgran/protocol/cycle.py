@@ -20,6 +20,7 @@ from jaxgran.engine import check_relax_config, relax_time_step, time_step_bound
 from jaxgran.errors import ConfigError
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, member_states, start_members
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
+from jaxgran.relax import uses_dashpots
 from jaxgran.protocol.training import COMPRESS, DECOMPRESS, STARTS_ABOVE_P_MAX, STUCK
 from jaxgran.protocol.training import CyclicTraining, LoadingProtocol
 
@@ -161,7 +162,7 @@ def member_error(model, relax_config, protocol, params, members, *,
     if code == NON_FINITE:
         overlap = float(member_overlaps(members.base_state, members.base_system)[k])
         bound = time_step_bound(model, pick(members.base_system), overlap,
-                                dashpots=getattr(relax_config, "dashpots", True))
+                                dashpots=uses_dashpots(relax_config))
         clock = getattr(pstate, "training", pstate)  # a wrapper's (readout) holds it
         cycle, leg = int(getattr(clock, "cycle", -1)), int(getattr(clock, "leg", -1))
         where = (f"state of member {k} in cycle {cycle + 1}, "

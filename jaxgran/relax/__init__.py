@@ -15,9 +15,10 @@ from jaxgran.relax.loop import (
     method,
     relax_batch,
     relax_one,
+    uses_dashpots,
 )
 
 __all__ = ["DampedConfig", "DampedLoop", "FireConfig", "FireLoop", "Method", "RelaxMove",
            "RelaxResult", "Residual", "Tolerance", "damped_relax", "finish", "fire_relax",
            "is_converged", "method", "relax_batch", "relax_one", "relax_result",
-           "relax_status", "residual"]
+           "relax_status", "residual", "uses_dashpots"]

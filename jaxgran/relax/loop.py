@@ -54,7 +54,7 @@ class Method:
     @property
     def dashpots(self) -> bool:
         """Whether the method's dynamics includes the contact dashpots."""
-        return getattr(self.config, "dashpots", True)
+        return uses_dashpots(self.config)
 
     def dynamics(self, system):
         """The system whose forces the method relaxes under: ``system`` itself, or with
@@ -64,6 +64,12 @@ class Method:
         p = system.params
         return replace(system, params=replace(p, gamma_n=jnp.zeros_like(p.gamma_n),
                                               gamma_t=jnp.zeros_like(p.gamma_t)))
+
+
+def uses_dashpots(config) -> bool:
+    """Whether a relaxation config's dynamics includes the contact dashpots: damped MD
+    always, FIRE unless ``FireConfig.dashpots`` is False."""
+    return not isinstance(config, FireConfig) or bool(config.dashpots)
 
 
 def method(model, config) -> Method:

@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxgran import status as st
 from jaxgran.build import build_model, build_packings
-from jaxgran.checks import input_digest
+from jaxgran.digest import input_digest
 from jaxgran.errors import ConfigError, UserError
 from jaxgran.protocol import DECOMPRESS, cycle_table
 from jaxgran.results import Results
