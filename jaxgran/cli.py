@@ -118,7 +118,7 @@ def main(argv=None) -> int:
         import jax
 
         jax.config.update("jax_enable_x64", True)
-        _persistent_compilation_cache(jax)
+        persistent_compilation_cache(jax)
     from jaxgran.errors import UserError
 
     try:
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
         return 2
 
 
-def _persistent_compilation_cache(jax) -> None:
+def persistent_compilation_cache(jax) -> None:
     """Keep the compiled programs of the command on disk, so that the next run of the
     same shapes (a resume, another seed, the next preset) skips their compilation: the
     main job (`experiments/quick.toml`, one cycle) took 124 s cold and 62 s warm.

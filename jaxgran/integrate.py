@@ -121,8 +121,13 @@ def kick(model, system: System, state: State, pairs: PairList, drifted, dt, glob
     position, velocity, angular_velocity = drifted
     force = result.force - global_damping * mass * velocity
     torque = result.torque - global_damping * inertia * angular_velocity
-    global_power = global_damping * (jnp.sum(mass * velocity**2)
-                                     + jnp.sum(inertia * angular_velocity**2))
+    # The damping force -gamma m u acts in this half kick and the next step's first one,
+    # which takes u to u' = u + dt F / m: its work there is exactly gamma m u . (u + u') dt/2
+    # (leapfrog), booked now. Booking gamma m u^2 dt instead is first order in dt.
+    global_power = global_damping * (
+        jnp.sum(mass * velocity**2) + 0.5 * dt * jnp.sum(velocity * force)
+        + jnp.sum(inertia * angular_velocity**2)
+        + (0.5 * dt * jnp.sum(angular_velocity * torque) if model.friction else 0.0))
     velocity = velocity + 0.5 * dt * force / mass
     if model.friction:
         angular_velocity = angular_velocity + 0.5 * dt * torque / inertia

@@ -154,14 +154,14 @@ def test_a_perturbed_run_resumes_with_the_same_kicks(perturbed, tmp_path, monkey
 
 
 def _balance(dt_fraction):
-    """Per-step energy residual of a perturbed, frictionless run relaxed by damped MD:
-    (elastic energy after the relaxation) - (after the move) - (kicks' work) +
-    (dissipation), summed in absolute value over the steps, relative to the energy that
-    went through them (|kicks' work| + dissipation). The kicks' work may be negative on a
-    step where fast disks are kicked against their motion."""
+    """Energy residual of a perturbed, frictionless run relaxed by damped MD, from a jammed
+    start: per step, (elastic energy after the relaxation) - (after the move) - (kicks'
+    work) + (dissipation), summed in absolute value over the steps, relative to the energy
+    that went through them (|kicks' work| + dissipation). The kicks' work may be negative
+    on a step where fast disks are kicked against their motion."""
     config = SMALL.replace(
-        run={"members": 1}, contact={"friction": False},
-        protocol={"n_cycles": 1, "strain_step": 2e-3},
+        run={"members": 1}, contact={"friction": False}, packing={"phi": 0.755},
+        protocol={"n_cycles": 1, "loose_max_factor": 1.0},
         perturbation={"from_cycle": 1, "amplitude": 0.2, "duration": 0.3},
         relax={"method": "damped", "dt": dt_fraction, "global_damping": 5.0})
     rows = run(config, None, progress=False).rows
@@ -174,15 +174,16 @@ def _balance(dt_fraction):
 
 
 @pytest.mark.integration
-def test_the_kicks_energy_balance_closes_to_a_thousandth():
+def test_the_kicks_energy_balance_closes_at_second_order_in_dt():
     # Without friction the kicks' work is the elastic energy gained plus what the dashpots
-    # and the global damping took, step by step. Measured (2026-12-22, after the time-step
-    # bound began to include the dashpots, which changed the kick sequence): 4.3e-4 of the
-    # energy through the steps at dt = 0.2 of the bound, 1.2e-3 at 0.1, 6.9e-4 at 0.05.
-    # The earlier single pair (6.5e-3 at 0.2, 1.3e-3 at 0.1) had suggested second order
-    # in dt; three time steps do not bear that out: the residual sits near 1e-3 whatever
-    # the step, set by the realization of the kicks. What holds is the level.
+    # and the global damping took, step by step. Measured (2026-12-22, 40 disks, 36 steps):
+    # 9.6e-4 of the energy through the steps at dt = 0.2 of the bound, 3.8e-4 at 0.1,
+    # 1.3e-4 at 0.05; without contact dashpots 1.7e-3, 5.8e-4, 1.7e-4 (second order).
+    # Tightening the relaxation (force 1e-4 -> 1e-7, kinetic 1e-6 -> 1e-12) changes the
+    # residual by under 1 %: the time step sets it, not the tolerance. Booking the global
+    # damping as gamma m u^2 dt (before 2026-12-22) left a first-order residual, 4.1e-3 at
+    # 0.2 and 1.7e-3 at 0.1, which both bounds below refuse.
     coarse, kicked = _balance(0.2)
     fine, _ = _balance(0.1)
     assert kicked > 0
-    assert coarse < 3e-3 and fine < 3e-3, (coarse, fine)
+    assert coarse < 2e-3 and fine < 6e-4 and fine < 0.5 * coarse, (coarse, fine)

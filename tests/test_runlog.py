@@ -5,7 +5,7 @@ import tomllib
 import pytest
 
 from conftest import TINY_RUN
-from jaxgran.cli import main
+from jaxgran.cli import main, persistent_compilation_cache
 from jaxgran.errors import ConfigError
 from jaxgran.runlog import run_log, toml_text
 
@@ -65,11 +65,35 @@ def test_the_command_keeps_its_compiled_programs_on_disk(tmp_path):
     toml.write_text(toml_text(TINY_RUN.to_dict()))
     env = {k: v for k, v in os.environ.items()
            if k not in ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")}
-    for setting, kept in (("off", False), (str(tmp_path / "xla"), True)):
-        env["JAXGRAN_CACHE"] = setting
-        out = subprocess.run([sys.executable, "-m", "jaxgran", "run", str(toml), "--out",
-                              str(tmp_path / setting.replace("/", "_")), "--cycles", "1",
-                              "--quiet"], capture_output=True, text=True, env=env, timeout=600)
-        assert out.returncode == 0, out.stderr
-        folder = tmp_path / "xla"
-        assert (folder.exists() and any(folder.iterdir())) == kept
+    env["JAXGRAN_CACHE"] = str(tmp_path / "xla")
+    out = subprocess.run([sys.executable, "-m", "jaxgran", "run", str(toml), "--out",
+                          str(tmp_path / "out"), "--cycles", "1", "--quiet"],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert any((tmp_path / "xla").iterdir())
+
+
+class _Recorder:
+    """Stands in for ``jax`` and records what the command would configure."""
+
+    def __init__(self):
+        self.config = self
+        self.updates = {}
+
+    def update(self, key, value):
+        self.updates[key] = value
+
+
+@pytest.mark.parametrize("setting", ["off", "0", "false", "no", ""])
+def test_jaxgran_cache_off_configures_no_folder(setting, monkeypatch):
+    # The on path is the subprocess run above; the off words leave jax untouched, so no
+    # program is written anywhere (a second full run only to see an absent folder would
+    # cost CI a minute and a half).
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("JAXGRAN_CACHE", setting)
+    fake = _Recorder()
+    persistent_compilation_cache(fake)
+    assert fake.updates == {}
+    monkeypatch.setenv("JAXGRAN_CACHE", "/somewhere/xla")
+    persistent_compilation_cache(fake)
+    assert fake.updates["jax_compilation_cache_dir"] == "/somewhere/xla"
