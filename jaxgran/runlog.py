@@ -19,6 +19,7 @@ import sys
 import time
 
 REDRAW = "\r\033[K"
+CONFIG_END = "# end of the configuration"  # the line after a block's TOML
 
 
 def toml_text(sections: dict) -> str:
@@ -82,7 +83,7 @@ def run_log(out, config, argv, *, redraw_every: float = 60.0):
         now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
         log.write(f"=== {now}: {' '.join(argv)} (jaxgran {__version__})\n"
                   "# the configuration (reduced units: length = small-disk diameter, "
-                  "mass = disk mass)\n" + toml_text(config.to_dict()) + "\n")
+                  "mass = disk mass)\n" + toml_text(config.to_dict()) + "\n" + CONFIG_END + "\n")
         log.flush()
         stdout, stderr = sys.stdout, sys.stderr
         sys.stdout = _Tee(stdout, log, redraw_every)

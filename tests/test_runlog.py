@@ -7,7 +7,7 @@ import pytest
 from conftest import TINY_RUN
 from jaxgran.cli import main, persistent_compilation_cache
 from jaxgran.errors import ConfigError
-from jaxgran.runlog import run_log, toml_text
+from jaxgran.runlog import CONFIG_END, run_log, toml_text
 
 
 def _blocks(log: str) -> list[str]:
@@ -25,7 +25,7 @@ def test_a_run_and_its_resume_each_leave_a_block_with_the_configuration(tmp_path
     first, second = _blocks(log)
     for block, cycles in ((first, 1), (second, 2)):
         assert "--out" in block.splitlines()[0]
-        config = tomllib.loads(block.split("\n", 2)[2].split("\njaxgran run ")[0])
+        config = tomllib.loads(block.split("\n", 2)[2].split(CONFIG_END)[0])
         assert config["protocol"]["n_cycles"] == cycles
         assert config["packing"] == {k: v for k, v in TINY_RUN.to_dict()["packing"].items()
                                      if v is not None}
@@ -51,7 +51,7 @@ def test_the_error_that_ends_a_command_is_the_last_line(tmp_path):
 def test_the_python_api_logs_too(trained_run):
     log = (trained_run.folder / "run.log").read_text()
     assert log.startswith("=== ") and "jaxgran.run" in log.splitlines()[0]
-    config = tomllib.loads(log.split("\n", 2)[2].split("\n\n\n")[0] + "\n")
+    config = tomllib.loads(log.split("\n", 2)[2].split(CONFIG_END)[0])
     assert config["run"]["name"] == trained_run.config.run.name
 
 
