@@ -23,7 +23,7 @@ spring with dashpot and Coulomb cap, ``limit_damping``; frictionless flat walls
 (``mu_wall = 0``) at the packing's box ``[lo, hi]``; ``fix nve/sphere disc``.
 
 The LAMMPS input, line by line (floats are written with ``repr``: exact round trip;
-``<model>`` is ``_granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)``, i.e.
+``<model>`` is ``granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)``, i.e.
 ``hertz k_n gamma_n tangential mindlin k_t gamma_t/gamma_n mu damping viscoelastic
 limit_damping``, and ``<wall model>`` the same with ``mu = 0``):
 
@@ -181,15 +181,15 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make the repository importable
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from jaxgran.io.lammps_data import format_float  # noqa: E402
 from jaxgran.io.lammps import (  # noqa: E402  (numpy + stdlib; lammps imported lazily)
     SETUP_COMMANDS,
-    _LMP_STYLE_ATOM,
-    _LMP_TYPE_ARRAY,
-    _fmt,
-    _gather_sorted,
-    _granular_model_args,
-    _local_order,
-    _open_lammps,
+    LMP_STYLE_ATOM,
+    LMP_TYPE_ARRAY,
+    gather_sorted,
+    granular_model_args,
+    local_order,
+    open_lammps,
     write_data,
 )
 
@@ -272,8 +272,8 @@ class _Sim:
         self.dt = float(dt)
         self.gamma = float(gamma)
         self.skin = float(skin)
-        self.model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
-        self.wall_model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu_wall)
+        self.model = granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
+        self.wall_model = granular_model_args(k_n, k_t, gamma_n, gamma_t, mu_wall)
         classes, self.type_of = np.unique(np.stack([self.radius, self.mass], axis=1),
                                           axis=0, return_inverse=True)
         self.type_of = np.asarray(self.type_of).reshape(-1) + 1  # LAMMPS types from 1
@@ -290,12 +290,12 @@ class _Sim:
         data_file = os.path.join(workdir, "init.data")
         write_data(data_file, arrays["position"], self.radius, self.box_lo, self.box_hi,
                    self.mass)
-        self.lmp = _open_lammps()
+        self.lmp = open_lammps()
         self.command_log = []
         ntypes = classes.shape[0]
         extra = f" extra/atom/types {ntypes - 1}" if ntypes > 1 else ""
         self._commands([*SETUP_COMMANDS, f"read_data {data_file}{extra}"])
-        nlocal, _ = _local_order(self.lmp, self.n)
+        nlocal, _ = local_order(self.lmp, self.n)
         ids = np.array(self.lmp.numpy.extract_atom("id"), dtype=np.int64)[:nlocal]
         self.lmp.numpy.extract_atom("type")[:nlocal] = self.type_of[ids - 1]
         self.lmp.numpy.extract_atom("rmass")[:nlocal] = self.mass[ids - 1]
@@ -310,20 +310,20 @@ class _Sim:
             self.lmp.command(line)
 
     def _scale(self, values):
-        return " ".join(f"scale {t + 1} {_fmt(v)}" for t, v in enumerate(values))
+        return " ".join(f"scale {t + 1} {format_float(v)}" for t, v in enumerate(values))
 
     def _settings(self):
         """Everything after the atoms and the pair style (also after ``read_restart``)."""
         self._commands([
             "atom_modify sort 0 0.0",
             "comm_modify vel yes",
-            f"neighbor {_fmt(self.skin)} bin",
+            f"neighbor {format_float(self.skin)} bin",
             "neigh_modify every 1 delay 0 check yes",
             "fix integrate all nve/sphere disc",
-            f"fix damp all viscous {_fmt(self.gamma)} {self._scale(self.type_mass)}",
-            f"fix spin all viscous/sphere {_fmt(self.gamma)} {self._scale(self.type_inertia)}",
+            f"fix damp all viscous {format_float(self.gamma)} {self._scale(self.type_mass)}",
+            f"fix spin all viscous/sphere {format_float(self.gamma)} {self._scale(self.type_inertia)}",
             "fix planar all enforce2d",
-            f"timestep {_fmt(self.dt)}",
+            f"timestep {format_float(self.dt)}",
             "thermo_style custom step",
             "thermo 0",
         ])
@@ -334,9 +334,9 @@ class _Sim:
         axis = 0 if fix_id[1] == "x" else 1
         plane = ("xplane" if axis == 0 else "yplane")
         if fix_id.endswith("lo"):
-            where = f"{_fmt(self.lo[axis])} NULL"
+            where = f"{format_float(self.lo[axis])} NULL"
         else:
-            where = f"NULL {_fmt(self.hi[axis])}"
+            where = f"NULL {format_float(self.hi[axis])}"
         self._commands([f"fix {fix_id} all wall/gran granular {self.wall_model} "
                         f"{plane} {where} contacts"])
 
@@ -420,8 +420,8 @@ class _Sim:
         nlocal = int(self.lmp.extract_global("nlocal"))
         loads = []
         for k, fix_id in enumerate(WALL_FIXES):
-            arr = np.array(self.lmp.numpy.extract_fix(fix_id, _LMP_STYLE_ATOM,
-                                                      _LMP_TYPE_ARRAY))[:nlocal]
+            arr = np.array(self.lmp.numpy.extract_fix(fix_id, LMP_STYLE_ATOM,
+                                                      LMP_TYPE_ARRAY))[:nlocal]
             on_disks = np.sum(arr[arr[:, 0] > 0, 1:3], axis=0)  # force of the wall on disks
             axis, sign = k // 2, (1.0 if k % 2 == 0 else -1.0)
             loads.append(sign * float(on_disks[axis]))
@@ -435,8 +435,8 @@ class _Sim:
         return 0.5 * (sxx + syy), sxx, syy, loads
 
     def positions(self):
-        nlocal, order = _local_order(self.lmp, self.n)
-        return _gather_sorted(self.lmp, "x", nlocal, order)[:, :2]
+        nlocal, order = local_order(self.lmp, self.n)
+        return gather_sorted(self.lmp, "x", nlocal, order)[:, :2]
 
     def phi(self):
         lengths = self.hi - self.lo

@@ -88,9 +88,9 @@ def test_restore_brings_back_the_pair_history(lc, packing):
             sim.lmp.command("run 2000")
             sim.save()
             x0 = sim.positions()
-            nlocal, order = lc._local_order(sim.lmp, n)
-            v0 = lc._gather_sorted(sim.lmp, "v", nlocal, order)[:, :2]
-            w0 = lc._gather_sorted(sim.lmp, "omega", nlocal, order)[:, 2]
+            nlocal, order = lc.local_order(sim.lmp, n)
+            v0 = lc.gather_sorted(sim.lmp, "v", nlocal, order)[:, :2]
+            w0 = lc.gather_sorted(sim.lmp, "omega", nlocal, order)[:, 2]
             sim.lmp.command("run 1000")
             x_ref = sim.positions()
             for _ in range(2):
@@ -103,7 +103,7 @@ def test_restore_brings_back_the_pair_history(lc, packing):
         a["position"] = x0
         fresh = lc._Sim(a, workdir=tmp, **kw)
         try:
-            nlocal, _ = lc._local_order(fresh.lmp, n)
+            nlocal, _ = lc.local_order(fresh.lmp, n)
             ids = np.array(fresh.lmp.numpy.extract_atom("id"))[:nlocal]
             fresh.lmp.numpy.extract_atom("v")[:nlocal, :2] = v0[ids - 1]
             fresh.lmp.numpy.extract_atom("omega")[:nlocal, 2] = w0[ids - 1]

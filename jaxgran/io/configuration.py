@@ -50,7 +50,7 @@ import zipfile
 import numpy as np
 
 from jaxgran.errors import InputError
-from jaxgran.io.lammps import read_data
+from jaxgran.io.lammps_data import format_float, read_data
 from jaxgran.packing import Packing
 
 __all__ = ["save_packing", "load_packing", "write_extxyz", "read_extxyz"]
@@ -66,10 +66,6 @@ _RESERVED = {"lattice", "origin", "properties", "pbc"}
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]*\Z")
 _TOKEN = re.compile(r'(\w[\w.\-]*)=("[^"]*"|\S+)')
 _NUMBER = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\Z|[-+]?(inf|nan)\Z", re.I)
-
-
-def _fmt(value) -> str:
-    return repr(float(value))
 
 
 # --------------------------------------------------------------------------------------
@@ -243,7 +239,7 @@ def _format_value(key: str, value) -> str:
     if isinstance(value, (int, np.integer)):
         return str(int(value))
     if isinstance(value, (float, np.floating)):
-        return _fmt(value)
+        return format_float(value)
     if not isinstance(value, str):
         raise TypeError(f"comment field {key}={value!r}: values must be str, int, float or "
                         "bool")
@@ -297,14 +293,14 @@ def write_extxyz(path, position, radius, lo, hi, *, append=True, comment_fields=
     if np.any(hi <= lo):
         raise ValueError(f"hi={hi.tolist()} must exceed lo={lo.tolist()}")
     length = hi - lo
-    header = (f'Lattice="{_fmt(length[0])} 0 0 0 {_fmt(length[1])} 0 0 0 1" '
-              f'Origin="{_fmt(lo[0])} {_fmt(lo[1])} -0.5" Properties={properties} '
+    header = (f'Lattice="{format_float(length[0])} 0 0 0 {format_float(length[1])} 0 0 0 1" '
+              f'Origin="{format_float(lo[0])} {format_float(lo[1])} -0.5" Properties={properties} '
               'pbc="F F T"')
     for key, value in (comment_fields or {}).items():
         header += f" {key}={_format_value(key, value)}"
     table = np.hstack(columns)
     lines = [str(n), header]
-    lines += [" ".join([name, *map(_fmt, row[:4]), str(k), *map(_fmt, row[4:])])
+    lines += [" ".join([name, *map(format_float, row[:4]), str(k), *map(format_float, row[4:])])
               for name, k, row in zip(species, size_class, table)]
     with open(path, "a" if append else "w", encoding="ascii") as handle:
         handle.write("\n".join(lines) + "\n")

@@ -24,12 +24,14 @@ rest of jaxgran (and :func:`write_data` / :func:`read_data`) works without it.
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 import sys
 import tempfile
 
 import numpy as np
+
+from jaxgran.io.lammps_data import (format_float, per_particle, read_data, sphere_volume,
+                                    vec2, write_data)
 
 __all__ = [
     "granular_input_script",
@@ -39,9 +41,6 @@ __all__ = [
     "sphere_volume",
 ]
 
-#: Half thickness of the (periodic) z slab of the 2D box. LAMMPS requires z periodic in 2D
-#: with every atom at z = 0 inside it; the value does not enter any force.
-Z_HALF_WIDTH = 0.5
 
 _INSTALL_HINT = (
     'The LAMMPS Python module could not be loaded. Install it with `pip install "lammps[mpi]"` '
@@ -51,48 +50,13 @@ _INSTALL_HINT = (
 )
 
 # LAMMPS library-interface constants (library.h): per-atom style, array type.
-_LMP_STYLE_ATOM = 1
-_LMP_TYPE_ARRAY = 2
+LMP_STYLE_ATOM = 1
+LMP_TYPE_ARRAY = 2
 
 
 # --------------------------------------------------------------------------------------
 # small helpers
 # --------------------------------------------------------------------------------------
-
-
-def sphere_volume(radius) -> np.ndarray:
-    """Volume ``4/3 pi r^3`` that LAMMPS multiplies a data-file density by (also in 2D).
-
-    Args:
-      radius: radii (any shape).
-
-    Returns:
-      The sphere volumes, float64, same shape.
-    """
-    r = np.asarray(radius, dtype=np.float64)
-    return 4.0 * math.pi / 3.0 * r * r * r
-
-
-def _fmt(value) -> str:
-    """Shortest decimal that round-trips a float64 exactly (Python's repr)."""
-    return repr(float(value))
-
-
-def _vec2(value, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
-    if arr.shape != (2,):
-        raise ValueError(f"{name} must be a 2-vector, got shape {np.shape(value)}")
-    return arr
-
-
-def _per_particle(value, n: int, name: str, width: int | None = None) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    expected = (n,) if width is None else (n, width)
-    if arr.shape != expected:
-        raise ValueError(f"{name} must have shape {expected}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
 
 
 def _tangential_damping_ratio(gamma_n: float, gamma_t: float) -> float:
@@ -108,7 +72,7 @@ def _tangential_damping_ratio(gamma_n: float, gamma_t: float) -> float:
     return float(gamma_t) / float(gamma_n)
 
 
-def _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu) -> str:
+def granular_model_args(k_n, k_t, gamma_n, gamma_t, mu) -> str:
     """The granular model specification shared by ``pair_coeff`` and ``fix wall/gran``."""
     if k_n <= 0:
         raise ValueError("k_n must be > 0")
@@ -118,8 +82,8 @@ def _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu) -> str:
     if mu < 0:
         raise ValueError("mu must be >= 0")
     x_gammat = _tangential_damping_ratio(gamma_n, gamma_t)
-    return (f"hertz {_fmt(k_n)} {_fmt(gamma_n)} "
-            f"tangential mindlin {_fmt(k_t)} {_fmt(x_gammat)} {_fmt(mu)} "
+    return (f"hertz {format_float(k_n)} {format_float(gamma_n)} "
+            f"tangential mindlin {format_float(k_t)} {format_float(x_gammat)} {format_float(mu)} "
             f"damping viscoelastic limit_damping")
 
 
@@ -129,166 +93,6 @@ def _dump_commands(record_every: int, dump_file: str) -> list[str]:
         f"dump snap all custom {int(record_every)} {dump_file} id x y vx vy omegaz",
         'dump_modify snap sort id format float "%.17g"',
     ]
-
-
-# --------------------------------------------------------------------------------------
-# data files
-# --------------------------------------------------------------------------------------
-
-
-def write_data(path, positions, radii, box_lo, box_hi, masses=None, *, velocities=None,
-               angular_velocities=None) -> None:
-    """Write a LAMMPS data file for ``atom_style sphere`` in 2D (one atom type).
-
-    The Atoms columns are ``id type diameter density x y z``. LAMMPS turns the density into
-    a mass with the *sphere* volume, ``m = density * 4/3 pi (d/2)^3``, also in a 2D
-    simulation (``AtomVecSphere::data_atom_post``; checked with LAMMPS 22 Jul 2025), so the
-    density written here is ``m / (4/3 pi r^3)``. The product can differ from the requested
-    mass by one ulp; :func:`run_granular` therefore overwrites the masses in memory after
-    reading the file. Every float is written with ``repr`` (shortest exact round trip).
-
-    Args:
-      path: output file name.
-      positions: (N, 2) disk centres, strictly inside the box.
-      radii: (N,) radii (> 0).
-      box_lo, box_hi: 2-vectors, the box corners; z spans ``[-0.5, 0.5]``.
-      masses: (N,) masses; ``None`` means unit masses.
-      velocities: optional (N, 2) velocities, written in a Velocities section together
-        with ``angular_velocities``.
-      angular_velocities: optional (N,) z angular velocities.
-
-    Returns:
-      None.
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    if positions.ndim != 2 or positions.shape[1] != 2:
-        raise ValueError(f"positions must have shape (N, 2), got {positions.shape}")
-    n = positions.shape[0]
-    radii = _per_particle(radii, n, "radii")
-    if np.any(radii <= 0):
-        raise ValueError("radii must be > 0")
-    masses = np.ones(n) if masses is None else _per_particle(masses, n, "masses")
-    if np.any(masses <= 0):
-        raise ValueError("masses must be > 0")
-    lo, hi = _vec2(box_lo, "box_lo"), _vec2(box_hi, "box_hi")
-    if np.any(hi <= lo):
-        raise ValueError("box_hi must exceed box_lo")
-    density = masses / sphere_volume(radii)
-    has_vel = velocities is not None or angular_velocities is not None
-    if has_vel:
-        vel = (np.zeros((n, 2)) if velocities is None
-               else _per_particle(velocities, n, "velocities", 2))
-        ang = (np.zeros(n) if angular_velocities is None
-               else _per_particle(angular_velocities, n, "angular_velocities"))
-
-    lines = [
-        "LAMMPS data file written by jaxgran.io.lammps (atom_style sphere, dimension 2)",
-        "",
-        f"{n} atoms",
-        "1 atom types",
-        "",
-        f"{_fmt(lo[0])} {_fmt(hi[0])} xlo xhi",
-        f"{_fmt(lo[1])} {_fmt(hi[1])} ylo yhi",
-        f"{_fmt(-Z_HALF_WIDTH)} {_fmt(Z_HALF_WIDTH)} zlo zhi",
-        "",
-        "Atoms # sphere",
-        "",
-    ]
-    for i in range(n):
-        lines.append(f"{i + 1} 1 {_fmt(2.0 * radii[i])} {_fmt(density[i])} "
-                     f"{_fmt(positions[i, 0])} {_fmt(positions[i, 1])} 0.0")
-    if has_vel:
-        lines += ["", "Velocities", ""]
-        for i in range(n):
-            lines.append(f"{i + 1} {_fmt(vel[i, 0])} {_fmt(vel[i, 1])} 0.0 0.0 0.0 "
-                         f"{_fmt(ang[i])}")
-    with open(path, "w", encoding="ascii") as handle:
-        handle.write("\n".join(lines) + "\n")
-
-
-def read_data(path) -> dict:
-    """Read a LAMMPS ``atom_style sphere`` data file (e.g. from ``write_data``) into numpy.
-
-    Atoms lines are ``id type diameter density x y z [ix iy iz]``; masses are returned as
-    LAMMPS computes them, ``density * 4/3 pi r^3`` for ``r = diameter / 2 > 0`` (sphere
-    volume even in 2D) and ``density`` itself for a point particle (diameter 0). Rows are
-    sorted by atom id. Sections other than Atoms and Velocities are skipped.
-
-    Args:
-      path: data file name.
-
-    Returns:
-      dict with ``positions`` (N, 2), ``radii`` (N,), ``box_lo`` (2,), ``box_hi`` (2,),
-      ``masses`` (N,), ``ids`` (N,) int, ``types`` (N,) int, and, if the file has a
-      Velocities section, ``velocities`` (N, 2) and ``angular_velocities`` (N,) (z).
-    """
-    with open(path, encoding="ascii") as handle:
-        raw_lines = handle.read().splitlines()
-
-    lo = np.zeros(2)
-    hi = np.zeros(2)
-    n_atoms = None
-    sections: dict[str, list[list[str]]] = {}
-    current = None
-    for raw in raw_lines[1:]:  # the first line is a free title
-        text, _, comment = raw.partition("#")
-        words = text.split()
-        if not words:
-            continue
-        if words[0][0].isalpha():  # section keyword ("Atoms", "Velocities", ...)
-            current = " ".join(words)
-            if current == "Atoms" and comment.strip() and comment.split()[0] != "sphere":
-                raise ValueError(f"Atoms section is atom_style {comment.split()[0]!r}, "
-                                 "expected sphere")
-            sections[current] = []
-            continue
-        if current is None:  # header
-            if words[-2:] == ["xlo", "xhi"]:
-                lo[0], hi[0] = float(words[0]), float(words[1])
-            elif words[-2:] == ["ylo", "yhi"]:
-                lo[1], hi[1] = float(words[0]), float(words[1])
-            elif words[-1] == "atoms":
-                n_atoms = int(words[0])
-            continue
-        sections[current].append(words)
-
-    if "Atoms" not in sections:
-        raise ValueError(f"{path}: no Atoms section")
-    rows = sections["Atoms"]
-    if n_atoms is not None and len(rows) != n_atoms:
-        raise ValueError(f"{path}: header says {n_atoms} atoms, Atoms section has {len(rows)}")
-    short = [k for k, r in enumerate(rows) if len(r) < 7]
-    if short:
-        raise ValueError(f"{path}: Atoms line {short[0] + 1} has {len(rows[short[0]])} "
-                         "values; atom_style sphere needs id type diameter density x y z")
-    ids = np.array([int(r[0]) for r in rows], dtype=np.int64)
-    if np.unique(ids).size != ids.size:
-        raise ValueError(f"{path}: atom ids repeat in the Atoms section")
-    order = np.argsort(ids, kind="stable")
-    types = np.array([int(r[1]) for r in rows], dtype=np.int64)[order]
-    table = np.array([[float(v) for v in r[2:6]] for r in rows], dtype=np.float64)[order]
-    radii = 0.5 * table[:, 0]
-    density = table[:, 1]
-    masses = np.where(radii > 0, density * sphere_volume(radii), density)
-    out = {
-        "positions": table[:, 2:4].copy(),
-        "radii": radii,
-        "box_lo": lo,
-        "box_hi": hi,
-        "masses": masses,
-        "ids": ids[order],
-        "types": types,
-    }
-    if "Velocities" in sections:
-        vrows = sections["Velocities"]
-        vid = np.array([int(r[0]) for r in vrows], dtype=np.int64)
-        vtab = np.array([[float(v) for v in r[1:7]] for r in vrows], dtype=np.float64)
-        vtab = vtab[np.argsort(vid, kind="stable")]
-        if not np.array_equal(np.sort(vid), out["ids"]):
-            raise ValueError(f"{path}: Velocities ids do not match Atoms ids")
-        out["velocities"] = vtab[:, 0:2].copy()
-        out["angular_velocities"] = vtab[:, 5].copy()
-    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -376,12 +180,12 @@ def granular_input_script(data_file, *, k_n, k_t, gamma_n, gamma_t, mu, dt, skin
         raise ValueError("dt must be > 0")
     if skin <= 0:
         raise ValueError("skin must be > 0")
-    model = _granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
+    model = granular_model_args(k_n, k_t, gamma_n, gamma_t, mu)
     lines = [
         "# jaxgran reference run: 2D Hertz-Mindlin frictional disks (LAMMPS GRANULAR)",
         *SETUP_COMMANDS,
         f"read_data {data_file}",
-        f"neighbor {_fmt(skin)} bin",
+        f"neighbor {format_float(skin)} bin",
         "neigh_modify every 1 delay 0 check yes",
         "pair_style granular",
         f"pair_coeff * * {model}",
@@ -389,17 +193,17 @@ def granular_input_script(data_file, *, k_n, k_t, gamma_n, gamma_t, mu, dt, skin
     if walls:
         if box_lo is None or box_hi is None:
             raise ValueError("walls=True needs box_lo and box_hi")
-        lo, hi = _vec2(box_lo, "box_lo"), _vec2(box_hi, "box_hi")
+        lo, hi = vec2(box_lo, "box_lo"), vec2(box_hi, "box_hi")
         lines += [
-            f"fix wallx all wall/gran granular {model} xplane {_fmt(lo[0])} {_fmt(hi[0])} "
+            f"fix wallx all wall/gran granular {model} xplane {format_float(lo[0])} {format_float(hi[0])} "
             "contacts",
-            f"fix wally all wall/gran granular {model} yplane {_fmt(lo[1])} {_fmt(hi[1])} "
+            f"fix wally all wall/gran granular {model} yplane {format_float(lo[1])} {format_float(hi[1])} "
             "contacts",
         ]
     lines += [
         "fix integrate all nve/sphere disc",
         "fix planar all enforce2d",
-        f"timestep {_fmt(dt)}",
+        f"timestep {format_float(dt)}",
         "thermo 0",
     ]
     if n_steps is not None:
@@ -417,7 +221,7 @@ def granular_input_script(data_file, *, k_n, k_t, gamma_n, gamma_t, mu, dt, skin
 # --------------------------------------------------------------------------------------
 
 
-def _open_lammps():
+def open_lammps():
     """Import ``lammps`` lazily and create an instance with logging and screen off."""
     try:
         import lammps as lammps_module  # noqa: PLC0415 (lazy by design)
@@ -441,13 +245,13 @@ def _open_lammps():
         raise ImportError(f"{_INSTALL_HINT} (loader error: {first_error})") from first_error
 
 
-def _gather_sorted(lmp, name: str, nlocal: int, order: np.ndarray) -> np.ndarray:
+def gather_sorted(lmp, name: str, nlocal: int, order: np.ndarray) -> np.ndarray:
     """Copy of a per-atom array (local atoms only), rows in ascending atom-id order."""
     arr = np.array(lmp.numpy.extract_atom(name), dtype=np.float64, copy=True)
     return arr[:nlocal][order]
 
 
-def _local_order(lmp, n: int) -> tuple[int, np.ndarray]:
+def local_order(lmp, n: int) -> tuple[int, np.ndarray]:
     nlocal = int(lmp.extract_global("nlocal"))
     if nlocal != n:
         raise RuntimeError(f"LAMMPS holds {nlocal} local atoms, expected {n} "
@@ -470,7 +274,7 @@ def _wall_contributions(lmp, nlocal: int, order: np.ndarray, x: np.ndarray,
     force = np.zeros((x.shape[0], 2))
     torque = np.zeros(x.shape[0])
     for fix_id in ("wallx", "wally"):
-        arr = np.array(lmp.numpy.extract_fix(fix_id, _LMP_STYLE_ATOM, _LMP_TYPE_ARRAY),
+        arr = np.array(lmp.numpy.extract_fix(fix_id, LMP_STYLE_ATOM, LMP_TYPE_ARRAY),
                        dtype=np.float64, copy=True)[:nlocal][order]
         touching = arr[:, 0] > 0
         f = arr[:, 1:3] * touching[:, None]
@@ -485,10 +289,10 @@ def _wall_contributions(lmp, nlocal: int, order: np.ndarray, x: np.ndarray,
 
 def _state(lmp, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(position (N, 2), velocity (N, 2), angular velocity (N,)) in atom-id order."""
-    nlocal, order = _local_order(lmp, n)
-    return (_gather_sorted(lmp, "x", nlocal, order)[:, :2],
-            _gather_sorted(lmp, "v", nlocal, order)[:, :2],
-            _gather_sorted(lmp, "omega", nlocal, order)[:, 2])
+    nlocal, order = local_order(lmp, n)
+    return (gather_sorted(lmp, "x", nlocal, order)[:, :2],
+            gather_sorted(lmp, "v", nlocal, order)[:, :2],
+            gather_sorted(lmp, "omega", nlocal, order)[:, 2])
 
 
 def run_granular(positions, radii, velocities, angular_velocities, box_lo, box_hi, *,
@@ -546,11 +350,11 @@ def run_granular(positions, radii, velocities, angular_velocities, box_lo, box_h
     n = positions.shape[0]
     if n == 0:
         raise ValueError("need at least one disk")
-    radii = _per_particle(radii, n, "radii")
-    velocities = _per_particle(velocities, n, "velocities", 2)
-    angular_velocities = _per_particle(angular_velocities, n, "angular_velocities")
-    masses = np.ones(n) if masses is None else _per_particle(masses, n, "masses")
-    lo, hi = _vec2(box_lo, "box_lo"), _vec2(box_hi, "box_hi")
+    radii = per_particle(radii, n, "radii")
+    velocities = per_particle(velocities, n, "velocities", 2)
+    angular_velocities = per_particle(angular_velocities, n, "angular_velocities")
+    masses = np.ones(n) if masses is None else per_particle(masses, n, "masses")
+    lo, hi = vec2(box_lo, "box_lo"), vec2(box_hi, "box_hi")
     if not np.all((positions >= lo) & (positions < hi)):
         raise ValueError("every disk centre must lie inside [box_lo, box_hi)")
     n_steps = int(n_steps)
@@ -571,22 +375,22 @@ def run_granular(positions, radii, velocities, angular_velocities, box_lo, box_h
             data_file, k_n=k_n, k_t=k_t, gamma_n=gamma_n, gamma_t=gamma_t, mu=mu, dt=dt,
             skin=skin, walls=walls, box_lo=lo, box_hi=hi)
 
-        lmp = _open_lammps()
+        lmp = open_lammps()
         try:
             try:
                 lmp.commands_string(script)
-                nlocal, _ = _local_order(lmp, n)
+                nlocal, _ = local_order(lmp, n)
                 # exact masses (density * volume may be off by an ulp)
                 ids = np.array(lmp.numpy.extract_atom("id"), dtype=np.int64)[:nlocal]
                 rmass = lmp.numpy.extract_atom("rmass")  # a view of LAMMPS's array
                 rmass[:nlocal] = masses[ids - 1]
                 out = {}
                 lmp.command("run 0")
-                nlocal, order = _local_order(lmp, n)
-                out["force0"] = _gather_sorted(lmp, "f", nlocal, order)[:, :2]
-                out["torque0"] = _gather_sorted(lmp, "torque", nlocal, order)[:, 2]
+                nlocal, order = local_order(lmp, n)
+                out["force0"] = gather_sorted(lmp, "f", nlocal, order)[:, :2]
+                out["torque0"] = gather_sorted(lmp, "torque", nlocal, order)[:, 2]
                 if walls:
-                    x0 = _gather_sorted(lmp, "x", nlocal, order)[:, :2]
+                    x0 = gather_sorted(lmp, "x", nlocal, order)[:, :2]
                     out["wall_force0"], out["wall_torque0"] = _wall_contributions(
                         lmp, nlocal, order, x0, radii)
                 if record_every is None:
@@ -607,13 +411,13 @@ def run_granular(positions, radii, velocities, angular_velocities, box_lo, box_h
                     out["record_step"] = np.array(steps, dtype=np.int64)
                     for k, key in enumerate(("position", "velocity", "angular_velocity")):
                         out[f"record_{key}"] = np.stack([fr[k] for fr in frames])
-                nlocal, order = _local_order(lmp, n)
-                x = _gather_sorted(lmp, "x", nlocal, order)[:, :2]
+                nlocal, order = local_order(lmp, n)
+                x = gather_sorted(lmp, "x", nlocal, order)[:, :2]
                 out["position"] = x
-                out["velocity"] = _gather_sorted(lmp, "v", nlocal, order)[:, :2]
-                out["angular_velocity"] = _gather_sorted(lmp, "omega", nlocal, order)[:, 2]
-                out["force"] = _gather_sorted(lmp, "f", nlocal, order)[:, :2]
-                out["torque"] = _gather_sorted(lmp, "torque", nlocal, order)[:, 2]
+                out["velocity"] = gather_sorted(lmp, "v", nlocal, order)[:, :2]
+                out["angular_velocity"] = gather_sorted(lmp, "omega", nlocal, order)[:, 2]
+                out["force"] = gather_sorted(lmp, "f", nlocal, order)[:, :2]
+                out["torque"] = gather_sorted(lmp, "torque", nlocal, order)[:, 2]
                 if walls:
                     out["wall_force"], out["wall_torque"] = _wall_contributions(
                         lmp, nlocal, order, x, radii)
