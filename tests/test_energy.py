@@ -160,3 +160,30 @@ def test_slip_bookkeeping_converges_at_first_order(case):
         assert float(d.slip) > 0.1 * e0 and float(d_fine.slip) > 0.1 * e0
     assert abs(fine) < bound
     assert 1.6 < coarse / fine < 2.6
+
+
+@pytest.mark.parametrize("friction", [True, False])
+def test_global_damping_books_the_kinetic_energy_it_removes(friction):
+    # Four free disks (no contact: 0.1 apart in a box 6 wide), spinning and moving, damped
+    # to 1e-3 of their energy: the booked work against the global damping equals the
+    # kinetic energy lost up to the half kick still pending at the end (~ gamma dt KE_end).
+    # Booked as gamma m u^2 dt at the half-step velocity u, it was off by ~ gamma dt / 2 of
+    # the work (5e-3 here, measured 2026-12-22); the exact leapfrog work is 1e-5 off.
+    model = jg.ContactModel(friction=friction)
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0, mu=0.3,
+                               mu_wall=0.3)
+    position = np.array([[1.5, 1.5], [4.5, 1.5], [1.5, 4.5], [4.5, 4.5]])
+    _, pair_fns, system, state = make_scene(4, model=model, params=params, packing=position)
+    system = jg.System(params, system.particles, jg.make_walls(np.zeros(2), np.full(2, 6.0)))
+    pair_fns = jg.pair_list_fns(np.full(2, 6.0), np.asarray(system.particles.radius))
+    rng = np.random.default_rng(1)
+    state = jg.initial_state(model, system, jnp.asarray(position), pair_fns.allocate(
+        jnp.asarray(position)), velocity=rng.normal(size=(4, 2)) * 1e-2,
+        angular_velocity=rng.normal(size=4) * 1e-2)
+    gamma, dt = 1.0, 0.01
+    final, _ = jg.simulate(model, pair_fns, system, state, 345, dt=dt, global_damping=gamma)
+    e0, e1 = (float(s.kinetic_energy(system.particles)) for s in (state, final))
+    booked = float(final.dissipation.global_damping)
+    assert e1 < 2e-3 * e0
+    assert float(jnp.max(jnp.abs(final.position - position))) < 0.05  # no disk touched
+    assert abs(e0 - e1 - booked) < 1e-4 * booked, (e0 - e1, booked)
