@@ -239,7 +239,7 @@ def throughput(args):
 
 
 def cycle(args):
-    from lammps_cycle import run_lammps_cycles
+    from jaxgran.io.lammps_cycle import run_lammps_cycles
 
     from jaxgran.build import build_packings
 

@@ -104,7 +104,7 @@ def jaxgran_part(config, cycles):
 
 
 def lammps_part(config, packings, cycles):
-    from lammps_cycle import run_lammps_cycles
+    from jaxgran.io.lammps_cycle import run_lammps_cycles
 
     c, p = config.contact, config.protocol
     results, wall = run_lammps_cycles(

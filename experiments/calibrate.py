@@ -31,7 +31,7 @@ def main(argv) -> int:
     ap.add_argument("--loose", action="store_true", help="fit the first cycle instead")
     ap.add_argument("--lammps", action="store_true",
                     help="the target is LAMMPS's first cycle of the same packing (damped MD, "
-                         "benchmarks/lammps_cycle.py; needs the lammps extra)")
+                         "jaxgran.io.lammps_cycle; needs the lammps extra)")
     ap.add_argument("--mu", type=float, default=0.2, help="hidden mu")
     ap.add_argument("--k-n", type=float, default=1e5, help="hidden k_n'")
     ap.add_argument("--reset-ratio", type=float, default=1.0)
@@ -85,8 +85,7 @@ def main(argv) -> int:
     target = target_from_rows(rows, 0, [cycle + 1], p_max,
                               source=f"jaxgran run, mu = {args.mu}, k_n = {args.k_n:g}")
     if args.lammps:
-        sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-        from lammps_cycle import run_lammps_cycle
+        from jaxgran.io.lammps_cycle import run_lammps_cycle
 
         if args.reset_ratio != 1.0:
             raise SystemExit("LAMMPS's slip rule is reset_ratio = 1: use --reset-ratio 1")

@@ -1,4 +1,4 @@
-"""The LAMMPS damped-MD training cycle of ``benchmarks/lammps_cycle.py``.
+"""The LAMMPS damped-MD training cycle of :mod:`jaxgran.io.lammps_cycle`.
 
 One quick cycle of 64 disks (coarse strain step, low P_max) checked against the protocol's
 turning points and against jaxgran's own Love--Weber pressure, and the state restore that
@@ -6,9 +6,8 @@ the protocol's undo relies on (pair tangential history included). Skipped only w
 ``lammps`` cannot be imported.
 """
 
-import importlib.util
-import os
 import tempfile
+import types
 
 import numpy as np
 import pytest
@@ -19,16 +18,12 @@ import jaxgran as jg  # noqa: E402
 
 pytestmark = [pytest.mark.lammps, pytest.mark.integration]
 
-_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                     "benchmarks", "lammps_cycle.py")
-
-
 @pytest.fixture(scope="module")
 def lc():
-    spec = importlib.util.spec_from_file_location("lammps_cycle", _PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    """The cycle, the simulation and the LAMMPS helpers under one name."""
+    from jaxgran.io import lammps, lammps_cycle, lammps_sim
+
+    return types.SimpleNamespace(**{**vars(lammps), **vars(lammps_sim), **vars(lammps_cycle)})
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +69,7 @@ def test_cycle_turns_at_pmax_and_unloads_with_converged_relaxations(lc, packing)
 def test_restore_brings_back_the_pair_history(lc, packing):
     """write_restart / read_restart continue the trajectory bit for bit, and the same
     state without its tangential history would not (so the check has teeth)."""
-    a = lc._arrays(packing)
+    a = lc.packing_arrays(packing)
     c = 0.5 * (a["lo"] + a["hi"])
     s = 0.96  # squeezed: many frictional contacts
     a.update(position=c + s * (a["position"] - c), lo=c + s * (a["lo"] - c),
@@ -83,7 +78,7 @@ def test_restore_brings_back_the_pair_history(lc, packing):
               gamma=1.0, skin=0.25, box_margin=2.0)
     n = a["radius"].size
     with tempfile.TemporaryDirectory() as tmp:
-        sim = lc._Sim(a, workdir=tmp, **kw)
+        sim = lc.WalledSim(a, workdir=tmp, **kw)
         try:
             sim.lmp.command("run 2000")
             sim.save()
@@ -101,7 +96,7 @@ def test_restore_brings_back_the_pair_history(lc, packing):
             sim.close()
     with tempfile.TemporaryDirectory() as tmp:
         a["position"] = x0
-        fresh = lc._Sim(a, workdir=tmp, **kw)
+        fresh = lc.WalledSim(a, workdir=tmp, **kw)
         try:
             nlocal, _ = lc.local_order(fresh.lmp, n)
             ids = np.array(fresh.lmp.numpy.extract_atom("id"))[:nlocal]
