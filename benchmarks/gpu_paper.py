@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 
 import jax
@@ -33,7 +32,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, HERE)
 
 import jaxgran as jg  # noqa: E402
 
@@ -78,7 +76,7 @@ def main():
           f"{report['protocol_particle_iterations_per_s']:.3e} particle-iterations/s; "
           f"{full_cycles} cycles extrapolated: {report['extrapolated_full_seconds']:.0f} s")
 
-    from compare_lammps import dense_packings, initial_velocities, jaxgran_throughput, time_step
+    from jaxgran.throughput import dense_packings, initial_velocities, jaxgran_throughput, time_step
 
     packings = dense_packings(n, config.members)
     md = jaxgran_throughput(packings, initial_velocities(packings), time_step(packings[0]),

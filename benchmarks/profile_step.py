@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import sys
 import time
 
 import jax
@@ -34,10 +33,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-
 import jaxgran as jg  # noqa: E402
-from compare_lammps import dense_packings, time_step  # noqa: E402
+from jaxgran.throughput import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import _force_vectors, pair_contacts, wall_contacts  # noqa: E402
 from jaxgran.engine import stack_pair_lists  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
