@@ -11,11 +11,8 @@ over the finite points with n >= n_min. With per-point standard errors ``sigma``
 relative residuals, so that late cycles, whose values are decades smaller, count as much as
 the first ones (absolute residuals would let n = 1..3 fix the exponent alone).
 
-Parametrisation. The optimiser (optax L-BFGS with the zoom linesearch, under
-``lax.while_loop``) works on (log B, theta, u) with y_inf = s * softplus(u), s = median |y|.
-This keeps B > 0 and y_inf >= 0 without constraints, and puts all three unknowns on an O(1)
-scale whatever the units of y. The model therefore assumes a decaying positive excess, B > 0.
-Initial values come from weighted log-log regressions of y - c on n over a grid of trial
+Parametrisation (:mod:`jaxgran.analysis.lbfgs_fit`): L-BFGS on (log B, theta, u) with
+y_inf = median|y| * softplus(u), so B > 0 and y_inf >= 0 hold without constraints. Initial values come from weighted log-log regressions of y - c on n over a grid of trial
 offsets c (just c = 0 without an offset).
 
 Standard errors come from the Gauss-Newton covariance (J^T J)^-1 of the weighted residuals
@@ -33,20 +30,14 @@ Example::
 from __future__ import annotations
 
 import dataclasses
-import functools
-from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
-import optax.tree_utils as otu
+
+from jaxgran.analysis.lbfgs_fit import device_data, from_params, solve_many, solve_one, to_params
 
 # Trial offsets, as fractions of min(y), for the log-log initial guess.
 _OFFSET_GRID = np.linspace(0.0, 0.95, 20)
-# Iterations without a lower loss after which the solver stops (machine precision reached;
-# the zoom linesearch may accept steps that do not decrease the loss at all).
-_PATIENCE = 10
 _MAX_ITERATIONS, _TOL = 2000, 1e-12
 _CHUNK = 64  # bootstrap resamples per vmapped solve
 
@@ -129,95 +120,6 @@ class BootstrapFit:
         return dict(fit=self.fit.to_dict(), **out)
 
 
-class _Data(NamedTuple):
-    """One fit's data, (N,) arrays padded and sanitised on the host (masked: y = 0, s = 1)."""
-
-    log_n: jax.Array
-    y: jax.Array
-    scale: jax.Array  # s_n, the residual divisor
-    mask: jax.Array  # 1.0 for points in the fit
-    y_scale: jax.Array  # () median |y|, unit of the offset
-
-
-class _SolverState(NamedTuple):
-    params: jax.Array  # (log B, theta[, u])
-    opt_state: optax.OptState
-    iteration: jax.Array
-    best_loss: jax.Array
-    stalled: jax.Array  # iterations since best_loss last went down
-
-
-def _residuals(params, data: _Data, offset: bool):
-    amplitude, exponent = jnp.exp(params[0]), params[1]
-    y_inf = data.y_scale * jax.nn.softplus(params[2]) if offset else 0.0
-    model = y_inf + amplitude * jnp.exp(-exponent * data.log_n)
-    return data.mask * (model - data.y) / data.scale
-
-
-def _loss(params, data: _Data, offset: bool):
-    return 0.5 * jnp.sum(_residuals(params, data, offset) ** 2) / jnp.sum(data.mask)
-
-
-def _solve(params, data: _Data, max_iterations, tol, *, offset: bool):
-    """L-BFGS from ``params``: returns (params, iterations, converged)."""
-    loss_fn = functools.partial(_loss, data=data, offset=offset)
-    optimizer = optax.lbfgs()
-    value_and_grad = optax.value_and_grad_from_state(loss_fn)
-    tol = jnp.maximum(tol, 100 * jnp.finfo(params.dtype).eps)
-
-    def close_enough(params):
-        # The Gauss-Newton step to the optimum, not the gradient: a gradient tolerance
-        # depends on the units of y and sigma, and the value-based linesearch stops
-        # decreasing the loss (round-off) while the gradient is still far above 1e-12.
-        # lstsq drops the offset direction once softplus saturates at the boundary y_inf = 0.
-        jac = jax.jacfwd(_residuals)(params, data, offset)
-        step = jnp.linalg.lstsq(jac, _residuals(params, data, offset))[0]
-        return jnp.all(jnp.abs(step) <= tol * (1 + jnp.abs(params)))
-
-    def cond(s: _SolverState):
-        going = (s.iteration < max_iterations) & (s.stalled < _PATIENCE)
-        return (s.iteration == 0) | (going & ~close_enough(s.params))
-
-    def body(s: _SolverState):
-        value, grad = value_and_grad(s.params, state=s.opt_state)
-        updates, opt_state = optimizer.update(grad, s.opt_state, s.params, value=value,
-                                              grad=grad, value_fn=loss_fn)
-        new_value = otu.tree_get(opt_state, "value")
-        better = new_value < s.best_loss
-        return _SolverState(optax.apply_updates(s.params, updates), opt_state,
-                            s.iteration + 1, jnp.minimum(new_value, s.best_loss),
-                            jnp.where(better, 0, s.stalled + 1))
-
-    inf = jnp.asarray(jnp.inf, params.dtype)
-    s = jax.lax.while_loop(cond, body, _SolverState(params, optimizer.init(params), 0, inf, 0))
-    converged = close_enough(s.params) & jnp.all(jnp.isfinite(s.params))
-    return s.params, s.iteration, converged
-
-
-_solve_one = jax.jit(_solve, static_argnames="offset")
-
-
-@functools.partial(jax.jit, static_argnames="offset")
-def _solve_many(params, data: _Data, max_iterations, tol, *, offset: bool):
-    """:func:`_solve` over a leading resample axis of ``params`` and ``data``."""
-    solve = functools.partial(_solve, max_iterations=max_iterations, tol=tol, offset=offset)
-    return jax.vmap(solve)(params, data)
-
-
-def _device_data(n, y, scale, mask, y_scale, dtype) -> _Data:
-    """Sanitise (..., N) host arrays and pad N to a power of two (fewer recompilations)."""
-    width = max(16, 1 << (np.shape(mask)[-1] - 1).bit_length())
-
-    def pad(a, fill):
-        a = np.where(mask, a, fill)
-        return np.pad(a, [(0, 0)] * (a.ndim - 1) + [(0, width - a.shape[-1])],
-                      constant_values=fill)
-
-    return _Data(*(jnp.asarray(a, dtype) for a in (
-        pad(np.log(np.where(mask, n, 1.0)), 0.0), pad(y, 0.0), pad(scale, 1.0),
-        pad(mask, False), y_scale)))
-
-
 def _usable(n, y, scale, n_min):
     """Mask of the finite points with n >= n_min (scale may be None)."""
     mask = np.isfinite(n) & np.isfinite(y) & (n >= n_min)
@@ -241,22 +143,6 @@ def _initial_guess(n, y, scale, offset):
         if np.isfinite(chi2) and chi2 < best_chi2:
             best, best_chi2 = guess, chi2
     return best
-
-
-def _to_params(guess, y_scale, offset):
-    amplitude, exponent, y_inf = guess
-    log_amplitude = np.log(amplitude)
-    if not offset:
-        return np.array([log_amplitude, exponent])
-    # Start off the boundary: softplus^-1(0) is -inf.
-    ratio = max(y_inf / y_scale, 1e-3)
-    return np.array([log_amplitude, exponent, ratio + np.log(-np.expm1(-ratio))])
-
-
-def _from_params(params, y_scale, offset):
-    y_inf = (y_scale * np.logaddexp(0.0, params[..., 2]) if offset
-             else np.zeros_like(params[..., 0]))
-    return np.exp(params[..., 0]), params[..., 1], y_inf
 
 
 def _check_init(init, offset):
@@ -324,11 +210,11 @@ def fit_power_law(n, y, *, sigma=None, offset=True, n_min=1, init=None,
     guess = (_initial_guess(n[mask], y[mask], scale[mask], offset) if init is None
              else _check_init(init, offset))
     dtype = jnp.result_type(float) if dtype is None else dtype
-    data = _device_data(n, y, scale, mask, y_scale, dtype)
-    params, iterations, converged = _solve_one(
-        jnp.asarray(_to_params(guess, y_scale, offset), dtype), data, max_iterations, tol,
+    data = device_data(n, y, scale, mask, y_scale, dtype)
+    params, iterations, converged = solve_one(
+        jnp.asarray(to_params(guess, y_scale, offset), dtype), data, max_iterations, tol,
         offset=offset)
-    amplitude, exponent, y_inf = (float(v) for v in _from_params(
+    amplitude, exponent, y_inf = (float(v) for v in from_params(
         np.asarray(params, float), y_scale, offset))
     iterations, converged = int(iterations), bool(converged)
 
@@ -433,18 +319,18 @@ def bootstrap_power_law(n, samples, *, offset=True, n_boot=200, seed=0, n_min=1,
     y_scale = float(np.median(np.abs(mean[used]))) or 1.0
     used, _, scale = weights(means, sems, with_sigma)
     used &= np.isfinite(scale) & (scale > 0)
-    params0 = _to_params((fit.amplitude, fit.exponent, fit.offset), y_scale, offset)
+    params0 = to_params((fit.amplitude, fit.exponent, fit.offset), y_scale, offset)
     params0 = jnp.asarray(np.broadcast_to(params0, (_CHUNK, params0.size)), dtype)
     params, converged = [], []
     for c in range(0, len(draw), _CHUNK):
         chunk = slice(c, c + _CHUNK)
-        data = _device_data(n, means[chunk], scale[chunk], used[chunk],
+        data = device_data(n, means[chunk], scale[chunk], used[chunk],
                             np.full(_CHUNK, y_scale), dtype)
-        result = _solve_many(params0, data, _MAX_ITERATIONS, _TOL, offset=offset)
+        result = solve_many(params0, data, _MAX_ITERATIONS, _TOL, offset=offset)
         params.append(np.asarray(result[0], float))
         converged.append(np.asarray(result[2]))
     ok = (np.concatenate(converged) & (used.sum(1) >= params0.shape[1] + 1))[:n_boot]
-    draws = np.stack(_from_params(np.concatenate(params)[:n_boot], y_scale, offset), 1)
+    draws = np.stack(from_params(np.concatenate(params)[:n_boot], y_scale, offset), 1)
     draws[~ok] = np.nan
     good = draws[ok]
     note = ("" if len(good) == n_boot else
