@@ -203,7 +203,7 @@ def test_normal_force_never_attractive():
 def test_python_defaults_match_the_toml_defaults():
     """A Python user of ``contact_params`` gets the walls a TOML user gets (issue 12): the
     optional terms default to off, and ``[contact].mu_wall`` defaults to off too."""
-    from jaxgran.config import ContactSection
+    from jaxgran.config_sections import ContactSection
 
     params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, mu=0.3)
     assert float(params.mu_wall) == ContactSection().mu_wall == 0.0

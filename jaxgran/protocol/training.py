@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran._dataclass import pytree_dataclass
-from jaxgran.config import ProtocolSection
+from jaxgran.config_sections import ProtocolSection
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE, Observation, ProtocolMove
 from jaxgran.protocol.step import move_walls
 from jaxgran import status as st
