@@ -46,7 +46,7 @@ def main(argv) -> int:
 
     from jaxgran import build as jgbuild
     from jaxgran.config import Config
-    from jaxgran.gradients import quasistatic
+    from jaxgran.gradients import loop_tangents
     from jaxgran.gradients import (
         Path,
         cycle_observables,
@@ -84,7 +84,7 @@ def main(argv) -> int:
           flush=True)
     cycles = np.arange(1, args.cycles + 1)  # n from 1, as rows["cycle"]
     t0 = time.perf_counter()
-    tangents = quasistatic.loop_tangents(model, pair_fns, relaxation, system, state, rows,
+    tangents = loop_tangents(model, pair_fns, relaxation, system, state, rows,
                                          p_max, direction={"mu": 1.0}, cycles=cycles)
     t_tangent = time.perf_counter() - t0
     print(f"quasi-static tangent through every cycle: {t_tangent:.0f} s; largest solve "

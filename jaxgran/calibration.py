@@ -229,9 +229,9 @@ def nelder_mead(fit: LoopFit, initial: dict, *, budget: int = 30) -> Calibration
         return loss
 
     x0 = np.log([initial[n] for n in fit.names])
-    res = minimize(f, x0, method="Nelder-Mead",
-                   options=dict(maxfev=budget, initial_simplex=np.vstack(
-                       [x0] + [x0 + 0.2 * np.eye(x0.size)[i] for i in range(x0.size)])))
+    minimize(f, x0, method="Nelder-Mead",
+             options=dict(maxfev=budget, initial_simplex=np.vstack(
+                 [x0] + [x0 + 0.2 * np.eye(x0.size)[i] for i in range(x0.size)])))
     best = min(history, key=lambda h: h[1])
     return CalibrationResult(values=best[0], loss=float(best[1]), history=history,
                              evaluations=len(history), wall=time.perf_counter() - t0,

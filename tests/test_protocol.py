@@ -1,6 +1,5 @@
 """Cyclic training protocol: landing on P_max, turning points, ensemble = members alone."""
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -99,7 +98,6 @@ def test_loose_steps_grow_but_loaded_legs_keep_the_resolution(ensemble_run):
         s = PROTOCOL.strain_step
         full = phi[:-1] * s / (phi[0] / phi[:-1] - s) * (1 + 1e-9)
         dphi = np.diff(phi)
-        loose = p[:-1] < PROTOCOL.p_zero * PROTOCOL.p_max
         loaded = p[:-1] >= PROTOCOL.loose_ceiling * PROTOCOL.p_max
         assert np.all(dphi[loaded] <= full[loaded])   # the loaded leg at full resolution
         # and no enlarged step jumped far into the loaded regime

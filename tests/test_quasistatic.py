@@ -11,6 +11,7 @@ import pytest
 
 import jaxgran as jg
 from jaxgran.gradients import quasistatic as qs
+from jaxgran.gradients.tangent_run import loop_tangents, record_anchors
 from jaxgran.gradients import run_replay, system_tangent, with_params
 
 from conftest import make_scene
@@ -29,7 +30,7 @@ def _path(mu):
     state = jg.relax(model, pair_fns, config, system, state, overlap=0.05).state
     d = 2e-4 * float(system.walls.lengths[0])
     displacement = np.array([d, d, d, -d, -d, -d])
-    out, anchors, start = qs.record_anchors(model, pair_fns, config, system, state,
+    out, anchors, start = record_anchors(model, pair_fns, config, system, state,
                                             displacement)
     assert np.all(np.asarray(out.status) == jg.status.CONVERGED)
     return model, pair_fns, config, system, state, displacement, out, anchors, start
@@ -163,7 +164,7 @@ def test_loop_tangents_of_a_run_are_the_tangent_of_its_loop(sliding_path):
                 displacement=displacement)
     p_max = float(np.max(np.asarray(out.pressure)))
     stack = lambda tree: jax.tree_util.tree_map(lambda a: a[None], tree)  # noqa: E731
-    result = qs.loop_tangents(model, pair_fns, config, stack(system), stack(state), rows,
+    result = loop_tangents(model, pair_fns, config, stack(system), stack(state), rows,
                               p_max, direction={"mu": 1.0})
     tangent = _tangent(model, system, start, anchors, mu=1.0)
     path = Path.from_rows(rows)

@@ -1,7 +1,5 @@
 """FIRE and damped MD reach mechanical equilibrium; failures are flagged, never silent."""
 
-import warnings
-
 import jax.numpy as jnp
 import numpy as np
 import pytest

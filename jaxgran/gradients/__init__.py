@@ -43,10 +43,9 @@ from jaxgran.gradients.quasistatic import (
     Tangent,
     TangentOutput,
     anchored_path,
-    loop_tangents,
     quasi_static_tangent,
-    record_anchors,
 )
+from jaxgran.gradients.tangent_run import loop_tangents, record_anchors
 
 __all__ = ["PARAMETERS", "Adjoint", "Edges", "Path", "ReplayOutput", "StepAnchors", "Tangent",
            "TangentOutput", "anchored_path", "cycle_observables", "edge_contacts", "loop_sensitivities",

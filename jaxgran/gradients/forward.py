@@ -34,7 +34,6 @@ import numpy as np
 from jaxgran import status as st
 from jaxgran._dataclass import pytree_dataclass, replace
 from jaxgran.neighbors import Capacity, PairListFns
-from jaxgran.protocol.training import COMPRESS
 from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch
 from jaxgran.stress import observed_pressure

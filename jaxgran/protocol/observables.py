@@ -68,7 +68,7 @@ def cycle_table(rows: dict, contact_keys=None, p_max: float | None = None) -> di
         "slip_normalised", "network_change_pmax", "network_change_end")}
     for m_index, m in enumerate(members):
         sel = rows["member"] == m
-        cyc, leg = rows["cycle"][sel], rows["leg"][sel]
+        cyc = rows["cycle"][sel]
         phi, p, slip = rows["phi"][sel], rows["pressure"][sel], rows["slip"][sel]
         landed = rows["landed"][sel]
         # slips while relaxing the starting packing (step 0) belong to no cycle
