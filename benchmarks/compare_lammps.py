@@ -101,14 +101,14 @@ def _lammps_binary(name):
     return path
 
 
-def _lammps_inputs(folder, packings, velocities, dt, steps):
+def _lammps_inputs(folder, packings, velocities, dt, steps, skin):
     scripts = []
     for k, (p, v) in enumerate(zip(packings, velocities)):
         data = os.path.join(folder, f"member_{k}.data")
         # The LAMMPS box is the wall box; walls are fix wall/gran planes at its edges.
         write_data(data, p.position, p.radius, p.lo, p.hi, p.mass, velocities=v,
                    angular_velocities=np.zeros(len(p.radius)))
-        script = granular_input_script(data, **LAW, dt=dt, skin=SKIN, walls=True,
+        script = granular_input_script(data, **LAW, dt=dt, skin=skin, walls=True,
                                        box_lo=p.lo, box_hi=p.hi, n_steps=steps)
         path = os.path.join(folder, f"member_{k}.in")
         with open(path, "w") as f:
@@ -128,12 +128,12 @@ def _loop_time(log):
     return times[-1]  # the `run n_steps` after `run 0`
 
 
-def lammps_throughput(packings, velocities, dt, steps):
+def lammps_throughput(packings, velocities, dt, steps, skin):
     lmp, env = _lammps_binary("lmp"), _lammps_env()
     n, members = packings[0].position.shape[0], len(packings)
     out = {}
     with tempfile.TemporaryDirectory(prefix="jaxgran_compare_") as tmp:
-        scripts = _lammps_inputs(tmp, packings, velocities, dt, steps)
+        scripts = _lammps_inputs(tmp, packings, velocities, dt, steps, skin)
         # (a) two serial processes side by side, each running half the members in turn
         halves = [scripts[0::2], scripts[1::2]]
         t = time.perf_counter()
@@ -165,17 +165,20 @@ def throughput(args):
     velocities = initial_velocities(packings)
     dt = time_step(packings[0])
     print(f"\n== throughput: {args.members} x {args.n} disks, Phi 0.84, {args.steps} Verlet "
-          f"steps, dt = {dt:.3g} (0.05 of the bound at overlap 0.01), skin {SKIN}")
+          f"steps, dt = {dt:.3g} (0.05 of the bound at overlap 0.01), skin {args.skin} for "
+          f"both codes")
     rows = {}
     devices = usable_devices(args.members)
     for dtype in (jnp.float64, jnp.float32):
         for devs in ([jax.devices()[0]], devices) if len(devices) > 1 else ([devices[0]],):
             name = f"jaxgran {jnp.dtype(dtype).name}, {len(devs)} device(s)"
-            rows[name] = jaxgran_throughput(packings, velocities, dt, args.steps, dtype, devs)
+            rows[name] = jaxgran_throughput(packings, velocities, dt, args.steps, dtype, devs,
+                                            skin=args.skin)
             print(f"  {name:36s} {rows[name]['rate']:10.3e} particle-steps/s "
                   f"({rows[name]['rebuilds']} rebuilds)", flush=True)
     if not args.no_lammps:
-        for name, r in lammps_throughput(packings, velocities, dt, args.steps).items():
+        for name, r in lammps_throughput(packings, velocities, dt, args.steps,
+                                              args.skin).items():
             rows[f"LAMMPS {name}"] = r
             print(f"  {'LAMMPS ' + name:36s} {r['rate']:10.3e} particle-steps/s", flush=True)
         best_lammps = max(v["rate"] for k, v in rows.items() if k.startswith("LAMMPS"))
@@ -251,6 +254,9 @@ def main():
     parser.add_argument("--members", type=int, default=10)
     parser.add_argument("--n", type=int, default=1000, help="disks for the throughput part")
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--skin", type=float, default=SKIN,
+                        help="Verlet skin of the throughput part, both codes (jaxgran's "
+                             "[run].skin default is 0.1)")
     parser.add_argument("--cycle-n", type=int, default=256, help="disks for the cycle part")
     parser.add_argument("--mu", type=float, default=0.1, help="friction for the cycle part")
     parser.add_argument("--devices", type=int, default=0,

@@ -53,10 +53,10 @@ def time_step(packing):
     return 0.05 * jg.critical_time_step(model, params, jg.make_particles(packing.radius), 0.01)
 
 
-def jaxgran_throughput(packings, velocities, dt, steps, dtype, devices):
+def jaxgran_throughput(packings, velocities, dt, steps, dtype, devices, skin=SKIN):
     model = jg.ContactModel()
     params = jg.contact_params(**LAW, mu_wall=LAW["mu"], dtype=dtype)
-    pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=dtype, skin=SKIN)
+    pair_fns, system, state = prepare_ensemble(model, params, packings, dtype=dtype, skin=skin)
     state = replace(state, velocity=jnp.asarray(np.stack(velocities), dtype))
     if len(devices) > 1:
         system, state = shard_ensemble((system, state), ensemble_mesh(devices))
