@@ -138,7 +138,7 @@ def loops(rows, cycle: int, p_max: float) -> list[dict]:
     """Per member: the loop's (phi, p, leg) of ``cycle`` (from 1, as the rows), its area,
     Phi(P_max)."""
     from jaxgran.protocol import COMPRESS, loop_area
-    from jaxgran.protocol.observables import _phi_at
+    from jaxgran.protocol.observables import phi_at
 
     out = []
     for m in np.unique(rows["member"]):
@@ -151,7 +151,7 @@ def loops(rows, cycle: int, p_max: float) -> list[dict]:
         landed = rows["landed"][idx]
         k = int(np.flatnonzero(landed)[0])
         out.append(dict(phi=phi, p=p, leg=leg, area=loop_area(phi, p),
-                        phi_max=float(_phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)),
+                        phi_max=float(phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)),
                         compress=(leg == COMPRESS), not_converged=int(np.sum(
                             rows["status"][idx] != 0))))
     return out

@@ -35,7 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
-from jaxgran.forces import _force_vectors, pair_contacts, wall_contacts  # noqa: E402
+from jaxgran.forces import force_vectors, pair_contacts, wall_contacts  # noqa: E402
 from jaxgran.engine import stack_pair_lists  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 
@@ -93,7 +93,7 @@ def main():
         idx = st.pairs.idx
         valid = idx[0] < n
         seg = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
-        pf = _force_vectors(g, law_)
+        pf = force_vectors(g, law_)
         f = jax.ops.segment_sum(jnp.concatenate([pf, -pf]), seg, num_segments=n + 1)
         t = jax.ops.segment_sum(jnp.concatenate([-g.arm_i * law_.tangential_force,
                                                  -g.arm_j * law_.tangential_force]),
@@ -103,7 +103,7 @@ def main():
     def walls(sy, st, eps):
         g, law_ = wall_contacts(model, sy.params, sy.particles, sy.walls, st.position + eps,
                                 st.velocity, st.angular_velocity, st.wall_history, dt)
-        return jnp.sum(_force_vectors(g, law_)) + jnp.sum(law_.history)
+        return jnp.sum(force_vectors(g, law_)) + jnp.sum(law_.history)
 
     def forces(sy, st, eps, everything=False):
         r = jg.compute_forces(model, sy.params, sy.particles, sy.walls, st.position + eps,

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.gradients.forward import replay, with_room
 
 

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.engine import stack_pair_lists
 from jaxgran.errors import ConfigError
 from jaxgran.neighbors import Capacity, PairListFns

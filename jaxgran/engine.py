@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.checks import pair_list_overlap
 from jaxgran.contact import ContactModel
 from jaxgran.forces import ForceResult

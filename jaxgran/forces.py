@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.contact import ContactModel, ContactParams, contact_law, pair_geometry, tangent
 from jaxgran.contact import wall_geometry
 from jaxgran.particles import Particles
@@ -113,7 +113,7 @@ def wall_contacts(model, params, particles, walls, position, velocity, angular_v
     return geometry, law
 
 
-def _force_vectors(geometry, law):
+def force_vectors(geometry, law):
     """Force on disk i as a vector: F_n n + F_t t."""
     return (law.normal_force[..., None] * geometry.normal
             + law.tangential_force[..., None] * tangent(geometry.normal))
@@ -180,8 +180,8 @@ def compute_forces(
                            idx, pair_history, dt)
     wg, wl = wall_contacts(model, params, particles, walls, position, velocity,
                            angular_velocity, wall_history, dt)
-    pair_f = _force_vectors(pg, pl)
-    wall_f = _force_vectors(wg, wl)
+    pair_f = force_vectors(pg, pl)
+    wall_f = force_vectors(wg, wl)
     valid = idx[0] < n
     seg_i = jnp.where(valid, idx[0], n)
     seg_j = jnp.where(valid, idx[1], n)

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import replace as _replace
+from jaxgran.pytrees import replace as _replace
 from jaxgran.contact import ContactModel, ContactParams
 from jaxgran.forces import ForceResult, compute_forces
 from jaxgran.neighbors import PairList, PairListFns

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 ListMode = Literal["skin", "always", "all_pairs"]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 
 @pytree_dataclass

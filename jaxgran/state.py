@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.contact import ContactParams
 from jaxgran.neighbors import PairList
 from jaxgran.particles import Particles

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgran as jg
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.sharding import ensemble_mesh, shard_ensemble
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 WALL_NAMES = ("x_lo", "x_hi", "y_lo", "y_hi")
 NUM_WALLS = 4

@@ -72,7 +72,7 @@ def test_batched_verlet_step_matches_each_member_alone():
     packings = [jg.random_packing(40, phi=0.8, seed=s) for s in range(3)]
     pair_fns, system, state = prepare_ensemble(model, params, packings)
     rng = np.random.default_rng(2)
-    state = jg._dataclass.replace(state, velocity=jnp.asarray(rng.normal(size=state.velocity.shape)))
+    state = jg.pytrees.replace(state, velocity=jnp.asarray(rng.normal(size=state.velocity.shape)))
     dt = 0.05 * jg.critical_time_step(model, params, jg.make_particles(packings[0].radius), 0.05)
 
     def run(step, system, state):

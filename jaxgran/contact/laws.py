@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.contact.geometry import ContactGeometry
 from jaxgran.contact.model import ContactModel, ContactParams
 

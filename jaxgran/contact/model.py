@@ -23,7 +23,7 @@ from typing import Literal
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 NormalLaw = Literal["hertz", "hooke"]
 ContactPoint = Literal["midpoint", "lammps"]

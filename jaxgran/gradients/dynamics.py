@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 from jaxgran import engine
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.integrate import verlet_step
 
 OVERFLOW_MESSAGE = ("rollout: the pair list overflowed during the rollout, so contacts were "

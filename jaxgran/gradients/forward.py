@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch

@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.forces import compute_forces, pair_contacts, wall_contacts
 
 

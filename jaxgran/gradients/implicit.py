@@ -53,7 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.sparse.linalg import gmres
 
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.forces import compute_forces
 from jaxgran.gradients.held import Edges, edge_counts, sliding_sets, step_forces
 from jaxgran.state import State, System

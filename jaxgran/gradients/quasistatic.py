@@ -53,7 +53,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.gradients.held import sliding_sets, step_forces
 from jaxgran.neighbors import remap_history
 from jaxgran.stress import observed_pressure, observed_stress, pressure

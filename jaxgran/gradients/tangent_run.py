@@ -13,7 +13,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.gradients.quasistatic import Tangent, anchors_from_states, quasi_static_tangent
 
 

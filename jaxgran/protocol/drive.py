@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran import status as st
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.engine import stack_pair_lists, with_room
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.protocol.inflight import IDLE, Member, init_member, run_chunk

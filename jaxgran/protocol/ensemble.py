@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.engine import stack_pair_lists
 from jaxgran.integrate import initial_state
 from jaxgran.neighbors import PairList

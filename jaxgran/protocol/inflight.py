@@ -34,7 +34,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace, select
+from jaxgran.pytrees import pytree_dataclass, replace, select
 from jaxgran.forces import compute_forces
 from jaxgran.integrate import drift, evaluate, kick
 from jaxgran.protocol.seam import NO_ERROR, Observation

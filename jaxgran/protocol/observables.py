@@ -33,7 +33,7 @@ def loop_area(phi: np.ndarray, p: np.ndarray) -> float:
     return 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
 
 
-def _phi_at(phi, p, p_max):
+def phi_at(phi, p, p_max):
     """Φ at P = p_max on the segment between the row before landing and the landed row."""
     if p_max is None or phi.size < 2 or not p[0] < p_max <= p[1]:
         return phi[-1]
@@ -88,7 +88,7 @@ def cycle_table(rows: dict, contact_keys=None, p_max: float | None = None) -> di
                 k = hit[0]
                 out["phi_landed"][m_index, col] = phi[k]
                 out["p_landed"][m_index, col] = p[k]
-                out["phi_max"][m_index, col] = _phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)
+                out["phi_max"][m_index, col] = phi_at(phi[k - 1:k + 1], p[k - 1:k + 1], p_max)
             out["phi_start"][m_index, col] = loop_phi[0]
             out["phi_end"][m_index, col] = phi[c][-1]
             out["slip"][m_index, col] = slip[c][-1] - start_slip

@@ -21,7 +21,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import pytree_dataclass, replace, select
+from jaxgran.pytrees import pytree_dataclass, replace, select
 from jaxgran.errors import ConfigError
 from jaxgran.protocol.seam import NO_ERROR, Observation, ProtocolMove
 from jaxgran.protocol.training import CyclicTraining, TrainingParams, TrainingState

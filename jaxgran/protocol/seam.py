@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 # Errors a protocol can report in ``ProtocolMove.error`` (0: none). The host turns them
 # into exceptions with :meth:`error_message` of the protocol.

@@ -12,7 +12,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import replace
+from jaxgran.pytrees import replace
 from jaxgran.contact import ContactModel
 from jaxgran.integrate import evaluate
 from jaxgran.neighbors import PairListFns

@@ -17,7 +17,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.config_sections import ProtocolSection
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE, Observation, ProtocolMove
 from jaxgran.protocol.step import move_walls

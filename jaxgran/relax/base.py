@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.forces import ForceResult
 from jaxgran.integrate import evaluate
 from jaxgran.relax.convergence import Residual, is_converged, residual

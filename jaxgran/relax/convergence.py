@@ -18,7 +18,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,7 +12,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass
 from jaxgran.integrate import drift, kick
 from jaxgran.relax.base import RelaxMove, relax_status
 from jaxgran.relax.convergence import Tolerance, residual

@@ -20,7 +20,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from jaxgran._dataclass import pytree_dataclass, replace
+from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.relax.base import RelaxMove, relax_status
 from jaxgran.relax.convergence import Tolerance, residual
 from jaxgran.state import State

@@ -15,7 +15,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jaxgran._dataclass import replace, select
+from jaxgran.pytrees import replace, select
 from jaxgran.integrate import evaluate
 from jaxgran.relax.base import RelaxResult, finish, moved_state
 from jaxgran.relax.damped import DampedConfig, damped_land, damped_move, damped_start

@@ -15,7 +15,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
-from jaxgran._dataclass import replace  # noqa: E402
+from jaxgran.pytrees import replace  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.relax import relax_batch  # noqa: E402
 from jaxgran.sharding import ensemble_mesh, shard_ensemble  # noqa: E402
