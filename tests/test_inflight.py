@@ -218,3 +218,25 @@ def test_member_equals_itself_alone_bit_for_bit():
         assert v["rows"][0] == v["rows"][1] and v["turns"] == [4, 4]
         assert len(v["equal"]) == 11, v["equal"]  # every field, bit for bit
         assert v["keys_equal"]
+
+
+def test_the_running_batch_is_the_going_members_padded_to_a_power_of_two():
+    from types import SimpleNamespace
+
+    from jaxgran.protocol.drive import running_batch
+    from jaxgran.protocol.inflight import IDLE, MOVE, RELAX
+
+    # members 0..9: five going (one idle but woken by its protocol), five finished
+    phase = np.array([IDLE, RELAX, IDLE, MOVE, IDLE, IDLE, RELAX, IDLE, IDLE, RELAX])
+    cycle = np.array([3, 1, 3, 1, 1, 3, 2, 3, 3, 0])  # the protocol wakes cycle < 3
+    protocol = SimpleNamespace(active=lambda params, c: c < 3)
+    members = SimpleNamespace(phase=jnp.asarray(phase), pstate=jnp.asarray(cycle),
+                              error=jnp.zeros(10, jnp.int32))
+    keep = running_batch(protocol, jnp.zeros(10), members)
+    going = [1, 3, 4, 6, 9]
+    assert keep.tolist() == sorted(going + [0, 2, 5])  # 8: the first three finished ones
+    members.phase = jnp.asarray(np.where(np.isin(np.arange(10), [1, 3]), RELAX, IDLE))
+    members.pstate = jnp.full(10, 3)
+    assert running_batch(protocol, jnp.zeros(10), members).tolist() == [1, 3]
+    members.phase = jnp.asarray(np.where(np.arange(10) < 9, RELAX, IDLE))
+    assert running_batch(protocol, jnp.zeros(10), members) is None  # 9 going: all ten

@@ -247,3 +247,15 @@ def test_float32_with_a_tolerance_it_cannot_reach_warns():
         check_precision(TINY.replace(run={"precision": "float32"},
                                      relax={"force_tolerance": 1e-3}))
         check_precision(TINY)
+
+
+def test_a_finished_member_leaves_the_batch(straight):
+    """The member that finishes first stops being evaluated (protocol.drive runs the rest
+    alone): with the whole batch kept to the end, both members' counts were equal."""
+    _, results = straight
+    evaluations = np.asarray(results.header["evaluations"])
+    idle = np.asarray(results.header["idle_evaluations"])
+    first = int(np.argmin(evaluations))
+    assert evaluations[first] < evaluations[1 - first]
+    # it idled in no chunk: the chunk in which it finished ended with it
+    assert idle[first] == 0

@@ -138,13 +138,22 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
           chunk_iterations: int = CHUNK_ITERATIONS, on_chunk=None) -> Member:
     """Run the members until every one is idle.
 
+    Members that have finished (idle, and their protocol will not wake them) leave the
+    batch: each chunk runs on the members still going, padded with finished ones to the
+    next power of two (at most the ensemble's size), so a long run does not pay full-batch
+    force evaluations for its slowest member's tail and compiles at most a few batch
+    sizes. Which members run is a function of the members alone, so a run resumed from a
+    checkpoint (always of every member) takes the same batches. An ensemble spread over
+    several devices keeps its batch whole.
+
     Args:
       model, pair_fns, relax_config: contact law, pair lists, relaxation method.
       protocol: a protocol of :mod:`jaxgran.protocol.seam`; ``params`` its stacked leaves.
       members: from :func:`start_members` (or a checkpoint of them).
       chunk_iterations: iterations per compiled chunk (progress and checkpoints happen
         between chunks; the physics does not depend on it).
-      on_chunk: ``on_chunk(members, record)`` after every chunk (:class:`ChunkRecord`).
+      on_chunk: ``on_chunk(members, record)`` after every chunk (:class:`ChunkRecord`),
+        with every member (those that sat out the chunk recorded nothing in it).
 
     Returns:
       The members at the end.
@@ -158,15 +167,63 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
     steps = jnp.asarray(chunk_iterations, jnp.int32)
     radius = np.asarray(members.system.particles.radius)
     while True:
-        chunk = with_room(lambda m: fn(params, m, steps), members, overflowed=_overflowed,
-                          regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
-                          what="the training run")
-        members = chunk.members
+        keep = running_batch(protocol, params, members)
+        if keep is None:
+            chunk = with_room(lambda m: fn(params, m, steps), members, overflowed=_overflowed,
+                              regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
+                              what="the training run")
+            members, record = chunk.members, read_chunk(chunk.members, radius)
+        else:
+            sub_params = _take(params, keep)
+            # an overflow regrows every member's lists (one capacity for the batch)
+            chunk = with_room(lambda m: fn(sub_params, _take(m, keep), steps), members,
+                              overflowed=_overflowed,
+                              regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
+                              what="the training run")
+            members = _put(members, keep, chunk.members)
+            record = read_chunk(chunk.members, radius[keep])
+            record.rows["member"] = keep[record.rows["member"]]
+            record.turns = [(int(keep[t[0]]),) + tuple(t[1:]) for t in record.turns]
         if on_chunk is not None:
-            on_chunk(members, read_chunk(members, radius))
+            on_chunk(members, record)
         _raise_errors(protocol, params, members, relax_config)
         if not np.any(np.asarray(members.phase) != IDLE):
             return members
+
+
+def running_batch(protocol, params, members: Member):
+    """The members the next chunk runs (sorted indices), or None for all of them.
+
+    Those still going (not idle, or idle with a protocol that wakes them) and, to make a
+    power of two (capped at the ensemble's size), the first finished ones. None when that
+    is every member, or when the members are spread over several devices."""
+    phase = np.asarray(members.phase)
+    size = phase.shape[0]
+    sharding = getattr(members.phase, "sharding", None)
+    if sharding is not None and len(sharding.device_set) > 1:
+        return None
+    wakes = np.asarray(jax.vmap(protocol.active)(params, members.pstate))
+    going = (phase != IDLE) | (wakes & (np.asarray(members.error) == NO_ERROR))
+    count = int(going.sum())
+    width = min(size, 1 << max(count - 1, 0).bit_length())
+    if count == 0 or width == size:
+        return None
+    done = np.flatnonzero(~going)
+    return np.sort(np.concatenate([np.flatnonzero(going), done[:width - count]]))
+
+
+def _take(tree, keep):
+    return jax.tree_util.tree_map(lambda a: a[keep], tree)
+
+
+def _put(members: Member, keep, sub: Member) -> Member:
+    """``members`` with rows ``keep`` replaced by ``sub``; the others' buffers emptied (they
+    recorded nothing in this chunk)."""
+    merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
+    out = np.ones(members.phase.shape[0], bool)
+    out[keep] = False
+    return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
+                   turn_count=jnp.where(out, 0, merged.turn_count))
 
 
 def _raise_errors(protocol, params, members: Member, relax_config):
@@ -192,4 +249,4 @@ def member_states(members: Member):
 
 
 __all__ = ["ChunkRecord", "PairList", "contact_keys", "drive", "member_states", "read_chunk",
-           "regrow_members", "start_members"]
+           "regrow_members", "running_batch", "start_members"]

@@ -355,8 +355,9 @@ def _shake(model, relaxer, protocol, params, m: Member, state, pairs, drifted, d
 
 def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
               max_iterations) -> Chunk:
-    """Iterate the members until ``max_iterations``, all idle, a buffer full, an overflow
-    or an error (jit-able; ``max_iterations`` is a leaf)."""
+    """Iterate the members until ``max_iterations``, all idle, a member finished (idle
+    after running), a buffer full, an overflow or an error (jit-able; ``max_iterations``
+    is a leaf)."""
     wake = ((members.phase == IDLE) & (members.error == NO_ERROR)
             & jax.vmap(protocol.active)(params, members.pstate))
     members = replace(members, phase=jnp.where(wake, MOVE, members.phase).astype(jnp.int32),
@@ -365,11 +366,17 @@ def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
     rows = members.rows.cycle.shape[1]
     turns = members.turns.cycle.shape[1]
 
+    started = members.phase != IDLE
+
     def going(c: Chunk):
         m = c.members
+        # a member that finishes ends the chunk, so that the host's batch of running
+        # members (protocol.drive) changes at the same iteration whatever the chunk size
+        finished = started & (m.phase == IDLE)
         return ((c.iteration < max_iterations) & jnp.any(m.phase != IDLE)
                 & jnp.all(m.row_count < rows) & jnp.all(m.turn_count < turns)
-                & ~jnp.any(m.loop.state.pairs.overflow) & ~jnp.any(m.error != NO_ERROR))
+                & ~jnp.any(m.loop.state.pairs.overflow) & ~jnp.any(m.error != NO_ERROR)
+                & ~jnp.any(finished))
 
     def body(c: Chunk):
         return Chunk(members=iterate(model, pair_fns, relaxer, protocol, params, c.members),
