@@ -262,9 +262,12 @@ def test_replay_reproduces_a_recorded_training_cycle():
                                padded_displacements(paths))
     for k, path in enumerate(paths):
         o = member_output(plain, k, path.displacement.size)
-        np.testing.assert_allclose(np.asarray(o.pressure), path.pressure, rtol=0, atol=1e-12)
+        # The run went on with one member once the other had finished (a finished member
+        # leaves the batch), the replay keeps both: under FMA contraction the rounding
+        # depends on the batch's size (docs/design.md), a few 1e-11 here.
+        np.testing.assert_allclose(np.asarray(o.pressure), path.pressure, rtol=1e-9, atol=1e-12)
         obs = forward.cycle_observables(path, o, [1], protocol.p_max)
-        np.testing.assert_allclose(float(obs["area"][0]), table["area"][k, 0], rtol=1e-9)
+        np.testing.assert_allclose(float(obs["area"][0]), table["area"][k, 0], rtol=1e-8)
         np.testing.assert_allclose(float(obs["phi_max"][0]), table["phi_max"][k, 0], rtol=1e-12)
         d = member_output(d_out, k, path.displacement.size)
         assert np.all(np.isfinite(np.asarray(d.pressure)))
