@@ -168,20 +168,15 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
     radius = np.asarray(members.system.particles.radius)
     while True:
         keep = running_batch(protocol, params, members)
-        if keep is None:
-            chunk = with_room(lambda m: fn(params, m, steps), members, overflowed=_overflowed,
-                              regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
-                              what="the training run")
-            members, record = chunk.members, read_chunk(chunk.members, radius)
-        else:
-            sub_params = _take(params, keep)
-            # an overflow regrows every member's lists (one capacity for the batch)
-            chunk = with_room(lambda m: fn(sub_params, _take(m, keep), steps), members,
-                              overflowed=_overflowed,
-                              regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
-                              what="the training run")
-            members = _put(members, keep, chunk.members)
-            record = read_chunk(chunk.members, radius[keep])
+        sub_params = _take(params, keep)
+        # an overflow regrows every member's lists (one capacity for the batch)
+        chunk = with_room(lambda m: fn(sub_params, _take(m, keep), steps), members,
+                          overflowed=_overflowed,
+                          regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
+                          what="the training run")
+        members = _put(members, keep, chunk.members)
+        record = read_chunk(chunk.members, radius if keep is None else radius[keep])
+        if keep is not None:
             record.rows["member"] = keep[record.rows["member"]]
             record.turns = [(int(keep[t[0]]),) + tuple(t[1:]) for t in record.turns]
         if on_chunk is not None:
@@ -213,12 +208,15 @@ def running_batch(protocol, params, members: Member):
 
 
 def _take(tree, keep):
-    return jax.tree_util.tree_map(lambda a: a[keep], tree)
+    """Rows ``keep`` of every leaf; the tree itself for ``keep`` None (the whole batch)."""
+    return tree if keep is None else jax.tree_util.tree_map(lambda a: a[keep], tree)
 
 
 def _put(members: Member, keep, sub: Member) -> Member:
     """``members`` with rows ``keep`` replaced by ``sub``; the others' buffers emptied (they
-    recorded nothing in this chunk)."""
+    recorded nothing in this chunk); ``sub`` itself for ``keep`` None."""
+    if keep is None:
+        return sub
     merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
     out = np.ones(members.phase.shape[0], bool)
     out[keep] = False
