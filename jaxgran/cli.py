@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
                       "on (memory destroyed mid-training), to fig_memory.png")
     plot.add_argument("--a-inf-skip", type=int, default=0, metavar="K",
                       help="leave out the first K perturbed cycles of --a-inf-from's run")
+    plot.add_argument("--compare", type=pathlib.Path, nargs="+", metavar="RUN|JSON",
+                      help="also draw exponents.png: theta and b against N for this run and "
+                      "these (run folders, or analysis.json from `jaxgran analyze --json`)")
     sub.add_parser("config", help="print every configuration key with its default")
     sweep = sub.add_parser("sweep", help="run a grid of configurations and compare them",
                            description="Run every point of SWEEP.toml's grid (docs/sweeps.md) "
@@ -252,16 +255,7 @@ def _analyze(args) -> int:
                 write_csv(cycle_summary(results), file)
             print(f"wrote {args.csv}", file=sys.stderr)
         return 0
-    a_inf = None
-    if args.a_inf_from is not None:
-        from jaxgran.analysis.asymptote import a_inf_of
-        from jaxgran.errors import InputError
-
-        try:
-            a_inf = a_inf_of(args.a_inf_from, skip=args.a_inf_skip)
-        except ValueError as err:
-            raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
-    analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap, a_inf=a_inf)
+    analysis = analyze(results, n_min=args.n_min, n_boot=args.bootstrap, a_inf=_a_inf(args))
     if args.json:
         print(json.dumps(analysis, indent=1, allow_nan=True))
     else:
@@ -269,8 +263,22 @@ def _analyze(args) -> int:
     return 0
 
 
+def _a_inf(args):
+    """The measured A_inf of ``--a-inf-from`` (None without it)."""
+    if args.a_inf_from is None:
+        return None
+    from jaxgran.analysis.asymptote import a_inf_of
+    from jaxgran.errors import InputError
+
+    try:
+        return a_inf_of(args.a_inf_from, skip=args.a_inf_skip)
+    except ValueError as err:
+        raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
+
+
 def _plot(args) -> int:
     from jaxgran.analysis.report import analyze
+    from jaxgran.errors import InputError
     from jaxgran.plots import plot
     from jaxgran.results import Results
 
@@ -280,11 +288,11 @@ def _plot(args) -> int:
               f"members (0 .. {results.members - 1})", file=sys.stderr)
         return 2
     folder = args.to or args.folder / "figures"
-    figures = plot(results, folder, analyze(results, n_min=args.n_min), member=args.member)
+    analysis = analyze(results, n_min=args.n_min, a_inf=_a_inf(args))
+    figures = plot(results, folder, analysis, member=args.member)
     for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
         print(line)
     if args.a_inf_from is not None:
-        from jaxgran.errors import InputError
         from jaxgran.plots import NothingToPlot
         from jaxgran.plots_perturbation import plot_memory
 
@@ -296,6 +304,18 @@ def _plot(args) -> int:
             raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
         fig.savefig(folder / "fig_memory.png", dpi=130)
         print(f"wrote {folder / 'fig_memory.png'}")
+    if args.compare:
+        from jaxgran.plots_compare import load_analysis, plot_exponents
+
+        others = []
+        for path in args.compare:
+            if not path.exists():
+                raise InputError(f"--compare {path}: no such file or folder; name a run "
+                                 "folder or an analysis.json")
+            others.append(load_analysis(path, n_min=args.n_min))
+        fig = plot_exponents([analysis] + others)
+        fig.savefig(folder / "exponents.png", dpi=130)
+        print(f"wrote {folder / 'exponents.png'}")
     return 0
 
 

@@ -142,3 +142,30 @@ def test_low_high_panels_zoom_separately_with_legends():
         texts = [[t.get_text() for t in legend.get_texts()] for legend in legends]
         assert cycles in texts and ["compression", "decompression"] in texts
         assert not any(re.match(r"n=\d", t.get_text()) for t in ax.texts)  # no annotations
+
+
+def test_cli_plot_compare_draws_exponents_against_n_from_runs_and_saved_analyses(
+        tmp_path, capsys):
+    import json
+
+    from jaxgran.plots_compare import exponent_points, load_analysis
+
+    run, other = tmp_path / "run", tmp_path / "other"
+    synthetic_results(8).save(run)
+    synthetic_results(6).save(other)
+    saved = analyze(synthetic_results(7), n_boot=8)
+    saved["run"]["n"], saved["run"]["mu"] = 4 * saved["run"]["n"], 0.3
+    (tmp_path / "analysis.json").write_text(json.dumps(saved))
+    assert main(["plot", str(run), "--to", str(tmp_path / "figs"), "--compare", str(other),
+                 str(tmp_path / "analysis.json")]) == 0
+    assert f"wrote {tmp_path / 'figs' / 'exponents.png'}" in capsys.readouterr().out
+    assert (tmp_path / "figs" / "exponents.png").read_bytes()[:4] == b"\x89PNG"
+    # a saved analysis enters as written; a folder is analysed with the fits' n_min
+    points = exponent_points([load_analysis(tmp_path / "analysis.json"),
+                              load_analysis(other, n_min=2)])
+    assert points[0]["n"] == saved["run"]["n"] and points[0]["mu"] == 0.3
+    assert points[0]["theta"][0] == saved["fits"]["area"]["exponent"]
+    assert points[1]["n_min"] == 2 and points[1]["theta"] is not None
+    assert main(["plot", str(run), "--compare", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err
+    assert "--compare" in err and "nothing" in err and "Traceback" not in err
