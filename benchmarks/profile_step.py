@@ -11,10 +11,13 @@ consecutive stages are what each stage costs.
 
     python benchmarks/profile_step.py [--members 10] [--n 1000] [--iterations 200]
         [--skin 0.3] [--pair-headroom 1.2] [--one-cutoff] [--stages a,b,...]
+        [--mu-wall 0.3] [--full-walls]
 
 ``--one-cutoff`` lists every pair within ``2 R_max + skin`` (the list before issue 13)
 instead of the per-species ``R_i + R_j + skin``; ``--pair-headroom`` is the slots' head-room
-over the pairs within reach.
+over the pairs within reach. ``--mu-wall 0`` gives frictionless walls, which the model then
+evaluates without tangential terms (``ContactModel.wall_friction``, as ``build_model`` does);
+``--full-walls`` keeps those terms (the law before that lever, same forces).
 
 Float64, Hertz-Mindlin, mu = 0.3, Phi = 0.84 squeezed 0.5 %; one CPU device (pin it with
 ``taskset -c 0`` for a single-core figure).
@@ -49,10 +52,14 @@ def main():
     parser.add_argument("--pair-headroom", type=float, default=1.2)
     parser.add_argument("--one-cutoff", action="store_true")
     parser.add_argument("--stages", default="", help="comma-separated stage numbers (0-based)")
+    parser.add_argument("--mu-wall", type=float, default=0.3)
+    parser.add_argument("--full-walls", action="store_true",
+                        help="tangential wall terms even at mu_wall = 0")
     args = parser.parse_args()
     b, n, k_iter = args.members, args.n, args.iterations
-    model = jg.ContactModel()
-    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3, mu_wall=0.3)
+    model = jg.ContactModel(wall_friction=args.full_walls or args.mu_wall > 0)
+    params = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.3,
+                               mu_wall=args.mu_wall)
     packings = dense_packings(n, b)
     pair_fns, system, state = prepare_ensemble(model, params, packings, skin=args.skin)
     pair_fns = dataclasses.replace(pair_fns, pair_headroom=args.pair_headroom)
@@ -65,7 +72,8 @@ def main():
     print(f"{b} x {n} disks, skin {args.skin}, "
           f"{'one cutoff 2 R_max' if args.one_cutoff else 'per-species cutoff R_i + R_j'}"
           f" + skin: {within:.2f} pairs within reach per disk, {state.pairs.capacity / n:.2f} "
-          f"slots per disk (head-room {args.pair_headroom}); backend "
+          f"slots per disk (head-room {args.pair_headroom}); mu_wall {args.mu_wall}, wall "
+          f"friction terms {'on' if model.wall_friction else 'off'}; backend "
           f"{jax.default_backend()}, {os.cpu_count()} cores")
 
     def pairs_of(sy, st, eps):

@@ -80,6 +80,9 @@ def build(config: Config, packings: list | None = None, *,
     shared, sizing = params, params
     if member_params is not None:
         params, shared, sizing = stack(member_params), None, stiffest_params(member_params)
+        # one static law for the ensemble: frictional walls if any member has them
+        model = dataclasses.replace(model, wall_friction=model.friction
+                                    and float(sizing.mu_wall) > 0)
     relaxation, bound = build_relaxation(config, model, sizing, packings, bound)
     pair_fns, system, state = prepare_ensemble(model, shared, packings, dtype=dtype_of(config),
                                                skin=config.run.skin,
@@ -121,6 +124,7 @@ def build_model(config: Config):
     c = config.contact
     lammps = c.convention == "lammps"
     model = ContactModel(normal=c.normal, friction=c.friction,
+                         wall_friction=c.friction and c.mu_wall > 0,
                          contact_point="lammps" if lammps else "midpoint",
                          history_update="endpoint" if lammps else "midpoint")
     params = contact_params(k_n=c.k_n, k_t=c.k_t if c.friction else 0.0, gamma_n=c.gamma_n,

@@ -8,6 +8,8 @@ Love–Weber stress, contact counts and energies.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 
@@ -109,7 +111,8 @@ def wall_contacts(model, params, particles, walls, position, velocity, angular_v
         particles.mass[:, None],
         dt,
     )
-    law = contact_law(model, params, geometry, history, dt, params.mu_wall)
+    wall_model = model if model.wall_friction else replace(model, friction=False)
+    law = contact_law(wall_model, params, geometry, history, dt, params.mu_wall)
     return geometry, law
 
 
@@ -188,7 +191,8 @@ def compute_forces(
     if model.friction:
         torque_i = -pg.arm_i * pl.tangential_force
         torque_j = -pg.arm_j * pl.tangential_force
-        wall_torque = _sum_walls(-wg.arm_i * wl.tangential_force)
+        wall_torque = (_sum_walls(-wg.arm_i * wl.tangential_force) if model.wall_friction
+                       else jnp.zeros(n, position.dtype))
     else:
         torque_i = torque_j = jnp.zeros_like(pl.tangential_force)
         wall_torque = jnp.zeros(n, position.dtype)

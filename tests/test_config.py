@@ -147,3 +147,35 @@ def test_every_key_is_documented():
         assert f"[{section}]" in doc, section
         for key in values:
             assert re.search(rf"`{key}`", doc), f"[{section}].{key} is not in docs/config.md"
+
+
+def test_the_walls_pay_for_friction_only_where_a_member_has_it():
+    from jaxgran.build import build, build_model
+
+    def config(mu_wall, friction=True):
+        return Config.from_dict({"run": {"members": 2}, "packing": {"n": 12, "phi": 0.7},
+                                 "contact": {"mu_wall": mu_wall, "friction": friction}})
+
+    assert not build_model(config(0.0))[0].wall_friction
+    assert build_model(config(0.2))[0].wall_friction
+    assert not build_model(config(0.2, friction=False))[0].wall_friction
+    # an ensemble whose members carry their own constants: one law for all of them
+    rough, smooth = build_model(config(0.2))[1], build_model(config(0.0))[1]
+    assert build(config(0.0), member_params=[smooth, rough]).model.wall_friction
+    assert not build(config(0.0), member_params=[smooth, smooth]).model.wall_friction
+
+
+def test_a_derivative_along_mu_wall_of_frictionless_walls_is_refused():
+    import dataclasses
+
+    import jaxgran as jg
+    from jaxgran.gradients.forward import check_direction, system_tangent
+
+    system = jg.System(jg.contact_params(k_n=1.0, k_t=0.3), jg.make_particles([0.5]),
+                       jg.make_walls([0.0, 0.0], [1.0, 1.0]))
+    lean = jg.ContactModel(wall_friction=False)
+    check_direction(lean, system_tangent(system, mu=1.0).params)  # mu alone is fine
+    with pytest.raises(ValueError, match="mu_wall needs the walls' friction"):
+        check_direction(lean, system_tangent(system, mu_wall=1.0).params)
+    check_direction(dataclasses.replace(lean, wall_friction=True),
+                    system_tangent(system, mu_wall=1.0).params)

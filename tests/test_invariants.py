@@ -81,3 +81,42 @@ def test_rotation_invariance(dtype):
     assert float(jnp.max(jnp.abs(a.torque - b.torque))) <= 10 * RTOL[dtype] * scale
     assert float(jnp.abs(a.normal_energy - b.normal_energy)) <= 10 * RTOL[dtype] * float(
         a.normal_energy)
+
+
+def test_frictionless_walls_built_without_tangential_terms_give_the_same_motion():
+    # At mu_wall = 0 the walls' capped tangential force is exactly zero, so leaving the
+    # tangential wall terms out (wall_friction False, what build_model does there) must
+    # give the same forces and torques, and a trajectory equal to the last bit; only the
+    # frictionless wall's phantom bookkeeping (sliding, spring energy, history) goes.
+    import dataclasses
+
+    params = jg.contact_params(k_n=1e4, k_t=1e4 * 2 / 7, gamma_n=20.0, gamma_t=10.0,
+                               mu=0.3, mu_wall=0.0)
+    full, pair_fns, system, state = make_scene(80, params=params)
+    lean = dataclasses.replace(full, wall_friction=False)
+    state = _moving(state)
+    a, b = _evaluate(full, system, state), _evaluate(lean, system, state)
+    assert int(a.num_wall_contacts) >= 2
+    np.testing.assert_array_equal(a.force, b.force)
+    np.testing.assert_array_equal(a.torque, b.torque)
+    np.testing.assert_array_equal(a.pair_history, b.pair_history)
+    np.testing.assert_array_equal(a.wall_force, b.wall_force)
+    assert float(a.slip_energy) == float(b.slip_energy)
+    # what the frictional-wall law books at mu_wall = 0 and the lean one does not
+    assert float(jnp.max(jnp.abs(a.wall_history))) > 0 and not np.any(b.wall_history)
+    assert int(a.num_sliding) - int(b.num_sliding) == int(a.num_wall_contacts)
+    dt = 1e-3
+
+    def run(model, s):
+        for _ in range(60):
+            s = jg.verlet_step(model, pair_fns, system, s, dt)[0]
+        return s
+
+    sa, sb = run(full, state), run(lean, state)
+    np.testing.assert_array_equal(sa.position, sb.position)
+    np.testing.assert_array_equal(sa.angular_velocity, sb.angular_velocity)
+    # with friction at the walls the lean law is not the same physics
+    rough = jg.System(dataclasses.replace(params, mu_wall=jnp.asarray(0.3)), system.particles,
+                      system.walls)
+    assert not np.array_equal(_evaluate(full, rough, state).torque,
+                              _evaluate(lean, rough, state).torque)

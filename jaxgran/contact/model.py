@@ -115,6 +115,15 @@ class ContactModel:
       normal: ``"hertz"`` (a = sqrt(delta R_eff), the seed's Hertz–Mindlin) or ``"hooke"``
         (a = 1, linear spring–dashpot with a linear tangential spring).
       friction: with ``False`` the scene pays for no tangential history and no rotation.
+      wall_friction: with ``False`` the disk–wall contacts are frictionless and pay for no
+        tangential terms (no history, torque, slip or tangential damping; ``mu_wall`` is
+        not read). At ``mu_wall = 0`` this is the same force on every disk as with
+        ``True``, whose capped tangential force is exactly zero, at about half the cost of
+        the wall contacts; what differs is bookkeeping the frictionless wall should not
+        have: with ``True`` a wall contact counts as sliding and its spring is left
+        holding the dashpot force (``history = gamma_t' m v_t / k_t'``, energy
+        ``k_t' a h^2 / 2``). :func:`jaxgran.build.build_model` sets it from
+        ``[contact].mu_wall > 0``; derivatives with respect to ``mu_wall`` need ``True``.
       contact_point: lever arms from the disk centres to the contact point.
         ``"midpoint"`` is the SI verbatim: ``v_t = v_ij - v_n - (w_i + w_j) x r_ij / 2`` and
         ``tau_i = -r_ij x F_t / 2``, the same arm |r_ij|/2 for both disks. It is exact for
@@ -134,6 +143,7 @@ class ContactModel:
 
     normal: NormalLaw = "hertz"
     friction: bool = True
+    wall_friction: bool = True
     contact_point: ContactPoint = "midpoint"
     limit_damping: bool = True
     history_update: HistoryUpdate = "midpoint"

@@ -196,6 +196,9 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
       ``(system, state, output)``, or with ``tangent``
       ``((system, state, output), (d_system, d_state, d_output))``.
     """
+    if tangent is not None:
+        check_direction(model, tangent.params)
+
     def call(s):
         fn = jax.jit(lambda sy: replay(model, pair_fns, config, sy, s, displacement, axis=axis,
                                        affine=affine, keep_states=keep_states,
@@ -262,6 +265,23 @@ def system_tangent(system, **directions):
     params = replace(zero.params, **{k: jnp.full_like(getattr(zero.params, k), v)
                                      for k, v in directions.items()})
     return replace(zero, params=params)
+
+
+def check_direction(model, d_params) -> None:
+    """Refuse a derivative along ``mu_wall`` of a model whose walls are frictionless
+    (``ContactModel.wall_friction`` False, what :func:`jaxgran.build.build_model` gives at
+    ``mu_wall = 0``): its wall law does not read ``mu_wall``, so the derivative would come
+    out zero where it is not. Traced tangents (inside ``jit``) are not checked."""
+    if model.wall_friction or not model.friction:
+        return
+    try:
+        along = float(np.max(np.abs(np.asarray(d_params.mu_wall))))
+    except jax.errors.TracerArrayConversionError:
+        return
+    if along:
+        raise ValueError("a derivative along mu_wall needs the walls' friction terms: build "
+                         "the model with ContactModel(wall_friction=True) (build_model "
+                         "leaves them out at [contact].mu_wall = 0)")
 
 
 def loop_area(phi, p):

@@ -78,6 +78,7 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
     """
     from jaxgran.gradients.forward import (
         Path,
+        check_direction,
         cycle_observables,
         member_output,
         padded_displacements,
@@ -93,6 +94,7 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
                                          padded_displacements(paths), axis=axis,
                                          affine=affine, pressure_definition=pressure_definition)
     d_params = system_tangent(system, **direction).params
+    check_direction(model, d_params)
     tangent = jax.jit(jax.vmap(
         lambda sy, s, a, dp: quasi_static_tangent(
             model, sy, s, a, dp, axis=axis, newton=newton, settings=settings,
