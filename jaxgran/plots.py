@@ -7,9 +7,10 @@ later ``plt.show()`` keep working):
 * :func:`plot_loops` (``fig3_loops.png``): the succession of hysteresis loops of one member
   in the P–Φ plane, coloured by cycle (colour bar), compression solid, decompression dashed;
 * :func:`plot_area` (``fig4_area.png``): A_n − A_∞ against n, log-log, with the fit
-  A_∞ + B n^−θ (A_n itself when there is no fit);
+  A_∞ + B n^−θ and a dashed line of slope −1, the seed's (A_n itself when there is no fit);
 * :func:`plot_compaction` (``fig5_compaction.png``): X_n = Φ_{n+1}(P_max) − Φ_n(P_max)
-  against n, log-log, with the fit a n^−b (needs two cycles; X_n <= 0 cannot be shown);
+  against n, log-log, with the fit a n^−b and the seed's 1/n dashed (needs two cycles;
+  X_n <= 0 cannot be shown);
 * :func:`plot_slip` (``fig6_slip.png``): S_n = ΔE_f,n / ΔE_f,1 against n;
 * :func:`plot_low_high` (``fig8_low_high.png``): the first and the last loops of one member
   side by side, each panel zoomed on its own Φ range (needs two cycles);
@@ -261,11 +262,20 @@ def plot_area(results, analysis: dict | None = None) -> Figure:
         ax.plot(grid, fit["amplitude"] * grid ** -fit["exponent"], "r-",
                 label=(f"fit: {fit['amplitude']:.3g} $n^{{-{fit['exponent']:.3f}}}$, "
                        f"$\\theta$ = {_pm(fit)}\n$A_\\infty$ = {a_inf:.3g}"))
+        _seed_slope(ax, grid, fit, "the seed: $\\theta$ = 1.03 at $\\mu$ = 0.1, 1.005 at 0.3")
     ax.set_yscale("log")
     ax.set_ylabel(label + r" [force/length]")
     return _finish_n_plot(ax, fig, results, n_ok,
                           "loop area, ensemble mean $\\pm$ s.e.m. (Fig. 4)",
                           hidden=np.sum(~ok & np.isfinite(_arr(per["area_mean"]))))
+
+
+def _seed_slope(ax, grid, fit, seed):
+    """A dashed 1/n line through the fit at the middle (geometric) of ``grid``: the slope
+    the seed reports, drawn to compare with the fitted one."""
+    middle = np.sqrt(grid[0] * grid[-1])
+    at = fit["amplitude"] * middle ** -fit["exponent"]
+    ax.plot(grid, at * middle / grid, "--", color="0.5", lw=1, label=f"slope $-1$ ({seed})")
 
 
 def _pm(fit) -> str:
@@ -301,6 +311,7 @@ def plot_compaction(results, analysis: dict | None = None) -> Figure:
         ax.plot(grid, fit["amplitude"] * grid ** -fit["exponent"], "b-",
                 label=(f"fit: {fit['amplitude']:.3g} $n^{{-{fit['exponent']:.3f}}}$, "
                        f"b = {_pm(fit)}"))
+        _seed_slope(ax, grid, fit, "the seed: b = 1.02")
     ax.set_yscale("log")
     ax.set_ylabel(r"$X_n = \Phi_{n+1}(P_{max}) - \Phi_n(P_{max})$")
     return _finish_n_plot(ax, fig, results, n_ok, "compaction per cycle (Fig. 5)",

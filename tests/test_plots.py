@@ -169,3 +169,16 @@ def test_cli_plot_compare_draws_exponents_against_n_from_runs_and_saved_analyses
     assert main(["plot", str(run), "--compare", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err
     assert "--compare" in err and "nothing" in err and "Traceback" not in err
+
+
+def test_area_and_compaction_figures_show_the_seeds_slope_beside_the_fit():
+    from jaxgran.plots import plot_compaction
+
+    results = synthetic_results(8)
+    analysis = analyze(results, n_boot=8)
+    for fig in (plot_area(results, analysis), plot_compaction(results, analysis)):
+        lines = {line.get_label(): line for line in fig.axes[0].get_lines()}
+        (name,) = [k for k in lines if k.startswith("slope $-1$")]
+        x, y = (np.asarray(v, float) for v in lines[name].get_data())
+        assert np.allclose(x * y, x[0] * y[0])  # a 1/n line
+        assert any(k.startswith("fit:") for k in lines)
