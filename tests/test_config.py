@@ -169,7 +169,7 @@ def test_a_derivative_along_mu_wall_of_frictionless_walls_is_refused():
     import dataclasses
 
     import jaxgran as jg
-    from jaxgran.gradients.forward import check_direction, system_tangent
+    from jaxgran.gradients.directions import check_direction, system_tangent
 
     system = jg.System(jg.contact_params(k_n=1.0, k_t=0.3), jg.make_particles([0.5]),
                        jg.make_walls([0.0, 0.0], [1.0, 1.0]))

@@ -1,5 +1,7 @@
 """Derivatives of what a granular physicist measures, by three paths.
 
+* :mod:`~jaxgran.gradients.directions`: tangents in contact-parameter space
+  (``system_tangent``) and the check that a model can be differentiated along them;
 * :mod:`~jaxgran.gradients.forward`: ``jax.jvp`` / ``jax.jacfwd`` through relaxations,
   quasi-static steps, legs and whole cycles (a recorded path replayed as one pure
   function); the FIRE iterations and the tangential history are differentiated.
@@ -16,8 +18,9 @@ one-sided; :func:`~jaxgran.gradients.forward.path_events` counts those events. S
 ``docs/gradients.md``.
 """
 
+from jaxgran.gradients.directions import (PARAMETERS, check_direction, system_tangent,
+                                          with_params)
 from jaxgran.gradients.forward import (
-    PARAMETERS,
     Path,
     ReplayOutput,
     cycle_observables,
@@ -27,8 +30,6 @@ from jaxgran.gradients.forward import (
     path_events,
     replay,
     run_replay,
-    system_tangent,
-    with_params,
 )
 from jaxgran.gradients.held import Edges
 from jaxgran.gradients.implicit import (
@@ -51,4 +52,4 @@ __all__ = ["PARAMETERS", "Adjoint", "Edges", "Path", "ReplayOutput", "StepAnchor
            "TangentOutput", "anchored_path", "cycle_observables", "edge_contacts", "loop_sensitivities",
            "loop_tangents", "member_output", "padded_displacements", "equilibrium",
            "newton_polish", "path_events", "quasi_static_tangent", "record_anchors", "replay",
-           "run_replay", "solve_adjoint", "system_tangent", "with_params"]
+           "run_replay", "solve_adjoint", "system_tangent", "with_params", "check_direction"]

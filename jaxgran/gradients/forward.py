@@ -36,9 +36,9 @@ from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran import engine
 from jaxgran.protocol.step import quasi_static_step, quasi_static_step_batch
+from jaxgran.gradients.directions import check_direction, system_tangent
 from jaxgran.stress import observed_pressure
 
-PARAMETERS = ("k_n", "k_t", "gamma_n", "gamma_t", "mu", "mu_wall", "reset_ratio")
 
 
 @pytree_dataclass
@@ -252,38 +252,6 @@ def with_room(model, pair_fns, config, system, state, displacement, *, axis: int
     return ran[0]
 
 
-def system_tangent(system, **directions):
-    """A tangent of ``system`` that is zero except for the named contact parameters.
-
-    Example:
-      >>> d = system_tangent(system, mu=1.0)   # d/d mu
-    """
-    unknown = set(directions) - set(PARAMETERS)
-    if unknown:
-        raise ValueError(f"unknown contact parameters {sorted(unknown)}; use {PARAMETERS}")
-    zero = jax.tree_util.tree_map(jnp.zeros_like, system)
-    params = replace(zero.params, **{k: jnp.full_like(getattr(zero.params, k), v)
-                                     for k, v in directions.items()})
-    return replace(zero, params=params)
-
-
-def check_direction(model, d_params) -> None:
-    """Refuse a derivative along ``mu_wall`` of a model whose walls are frictionless
-    (``ContactModel.wall_friction`` False, what :func:`jaxgran.build.build_model` gives at
-    ``mu_wall = 0``): its wall law does not read ``mu_wall``, so the derivative would come
-    out zero where it is not. Traced tangents (inside ``jit``) are not checked."""
-    if model.wall_friction or not model.friction:
-        return
-    try:
-        along = float(np.max(np.abs(np.asarray(d_params.mu_wall))))
-    except jax.errors.TracerArrayConversionError:
-        return
-    if along:
-        raise ValueError("a derivative along mu_wall needs the walls' friction terms: build "
-                         "the model with ContactModel(wall_friction=True) (build_model "
-                         "leaves them out at [contact].mu_wall = 0)")
-
-
 def loop_area(phi, p):
     """Shoelace area of the loop through (phi, p), closed along P = 0 (JAX)."""
     x = jnp.concatenate([phi[:1], phi, phi[-1:]])
@@ -325,11 +293,6 @@ def cycle_observables(path: Path, output: ReplayOutput, cycles, p_max, *,
         phis.append(phi_at_pmax(phi, p, int(landed[0]), p_max) if landed.size
                     else jnp.asarray(jnp.nan, phi.dtype))
     return dict(area=jnp.stack(areas), phi_max=jnp.stack(phis))
-
-
-def with_params(system, **values):
-    """``system`` with some contact parameters replaced (differentiable leaves)."""
-    return replace(system, params=replace(system.params, **values))
 
 
 def path_events(path: Path, output: ReplayOutput, n: int) -> dict:

@@ -76,14 +76,13 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
     the tangent explodes) and ``solve_residual`` (the largest relative residual of any
     step's solve, per member).
     """
+    from jaxgran.gradients.directions import check_direction, system_tangent
     from jaxgran.gradients.forward import (
         Path,
-        check_direction,
         cycle_observables,
         member_output,
         padded_displacements,
         path_events,
-        system_tangent,
     )
 
     members = np.unique(np.asarray(rows["member"]))
