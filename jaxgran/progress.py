@@ -18,14 +18,20 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+#: how many of the last finished cycles the time-left estimate averages
+RECENT = 10
+
+
 class Progress:
     """One status line per quasi-static step: cycle, legs, P, Φ, iterations, time left.
 
     On a terminal the line is redrawn in place; in a Jupyter notebook it is one output
     line updated in place (IPython's display handle); otherwise (a log file, CI) a line is
     printed every ``every`` seconds. The per-cycle summaries are always printed. The time
-    left is the mean time of the finished cycles (the first includes compilation, so early
-    estimates are pessimistic) times the cycles left.
+    left is the mean time of the last :data:`RECENT` finished cycles (the first includes
+    compilation, so early estimates are pessimistic) times the cycles left; a resumed run
+    counts the cycle times its results file recorded (``past_cycle_times``), so the
+    estimate shows from its first line.
 
     Args:
       display: an object with ``update(text)`` to redraw the line on (default: a notebook's
@@ -33,7 +39,8 @@ class Progress:
     """
 
     def __init__(self, n_cycles: int, p_max: float, *, first_cycle: int = 0, stream=None,
-                 every: float = 10.0, enabled: bool = True, display=None):
+                 every: float = 10.0, enabled: bool = True, display=None,
+                 past_cycle_times=()):
         self.n_cycles, self.p_max = n_cycles, p_max
         self.first_cycle = first_cycle
         self.display = display if display is not None else (
@@ -42,13 +49,13 @@ class Progress:
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every, self.enabled = every, enabled
         self.start = self.cycle_start = time.time()
-        self.cycle_times: list[float] = []
+        self.cycle_times: list[float] = [float(t) for t in past_cycle_times]
         self._last = 0.0
 
     def time_left(self, target: int) -> float | None:
         if not self.cycle_times:
             return None
-        per_cycle = float(np.mean(self.cycle_times))
+        per_cycle = float(np.mean(self.cycle_times[-RECENT:]))
         in_cycle = time.time() - self.cycle_start
         return max(per_cycle - in_cycle, 0.0) + per_cycle * (self.n_cycles - target)
 

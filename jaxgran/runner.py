@@ -144,7 +144,7 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     header["checkpoint"] = dict(rows=ROW_CAPACITY, turns=TURN_CAPACITY)
     n_cycles = config.protocol.n_cycles
     shown = Progress(n_cycles, config.protocol.p_max, first_cycle=first, stream=stream,
-                     enabled=progress)
+                     enabled=progress, past_cycle_times=header.get("cycle_wall_time_s", []))
     if previous is not None and progress:
         shown.stream.write(f"resuming {out} after cycle {first}, with the time step it "
                            f"started with ({relax_time_step(r.relaxation):.4g})\n")

@@ -51,3 +51,18 @@ def test_a_log_gets_a_line_every_interval_and_no_redraw_codes():
     lines = stream.getvalue().splitlines()
     assert len(lines) == 1 and "\r" not in stream.getvalue()
     assert lines[0].startswith("cycle 1/3 ")
+
+
+def test_a_resumed_run_estimates_from_its_recorded_cycles_the_last_ten_of_them(monkeypatch):
+    import jaxgran.progress as progress
+
+    clock = [1000.0]
+    monkeypatch.setattr(progress.time, "time", lambda: clock[0])
+    line = _Line()
+    # 30 recorded cycles: 20 slow early ones (1 h) and 10 of a minute; resumed in cycle 31
+    shown = Progress(40, 2.0, first_cycle=30, stream=io.StringIO(), display=line,
+                     past_cycle_times=[3600.0] * 20 + [60.0] * 10)
+    shown.step(_info(target=31))
+    # at once, from the last ten: the rest of cycle 31 and cycles 32..40, a minute each
+    assert line.shown[-1].endswith("~10:00 left")
+    assert Progress(3, 2.0, stream=io.StringIO(), display=_Line()).time_left(1) is None
