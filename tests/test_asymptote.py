@@ -119,3 +119,16 @@ def test_a_run_perturbed_later_is_fitted_on_its_regular_cycles_only():
     fixed = analyze(res, n_boot=10, a_inf=dict(a_inf=0.01, sem=0.0, source="given"))[
         "fits"]["area_fixed"]
     assert fixed["n_used"] == 10 and abs(fixed["exponent"] - 1.0) < 0.1
+
+
+def test_the_report_of_a_perturbed_run_of_two_cycles_has_a_inf_and_no_slope():
+    # two perturbed cycles give A_inf but no slope (it needs three): the report says so
+    # instead of failing (it raised a TypeError on the JSON-ready None)
+    rng = np.random.default_rng(5)
+    res = _results(0.01 * rng.lognormal(0, 0.05, (4, 2)), 1)
+    res.table.update(compaction=np.full((4, 2), 1e-3))
+    analysis = analyze(res, n_boot=10)
+    m = analysis["fits"]["a_inf_measured"]
+    assert m["cycles"] == [1, 2] and m["slope"] is None
+    line = [x for x in format_report(analysis).splitlines() if x.startswith("A_inf measured")]
+    assert len(line) == 1 and "flat" not in line[0] and f"{m['a_inf']:.4g}" in line[0]

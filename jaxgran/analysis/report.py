@@ -218,8 +218,9 @@ def format_report(analysis: dict) -> str:
         lines += _fit_lines(key, label, symbol, fits[key])
     if "a_inf_measured" in fits:
         m = fits["a_inf_measured"]
-        flat = (abs(m["slope"]) <= 2 * m["slope_err"]) if m["slope_err"] == m["slope_err"] \
-            else None
+        # the slope needs 3 perturbed cycles: before, NaN (None once JSON-ready)
+        known = all(v is not None and v == v for v in (m["slope"], m["slope_err"]))
+        flat = abs(m["slope"]) <= 2 * m["slope_err"] if known else None
         lines.append(f"A_inf measured (perturbed cycles {m['cycles'][0]}-{m['cycles'][-1]}, "
                      f"{m['members']} members): {m['a_inf']:.4g} +- {m['sem']:.2g} (sem); "
                      f"slope dA_n/dn = {_num(m['slope'], '.2g')} +- "
