@@ -124,6 +124,7 @@ def main(argv=None) -> int:
         persistent_compilation_cache(jax)
     from jaxgran.errors import UserError
 
+    previous = _terminate_as_interrupt() if args.command in ("run", "sweep") else None
     try:
         return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config,
                 "sweep": _sweep}[args.command](args)
@@ -133,6 +134,27 @@ def main(argv=None) -> int:
         message = " ".join(str(err).split())  # one line, whatever the message held
         print(f"jaxgran {args.command}: error: {message}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_as_interrupt():
+    """Make SIGTERM (what a batch scheduler or ``kill`` sends) interrupt a run as Ctrl-C
+    does: the members in flight are saved and a rerun resumes from them. Needed because a
+    run started in the background of a script ignores SIGINT. Returns the handler it
+    replaced (None off the main thread, where none can be set)."""
+    import signal
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, interrupt)
+    except ValueError:
+        return None
 
 
 def persistent_compilation_cache(jax) -> None:

@@ -259,3 +259,32 @@ def test_a_finished_member_leaves_the_batch(straight):
     assert evaluations[first] < evaluations[1 - first]
     # it idled in no chunk: the chunk in which it finished ended with it
     assert idle[first] == 0
+
+
+@pytest.mark.integration
+def test_sigterm_interrupts_a_cli_run_like_ctrl_c_and_saves_it(tmp_path):
+    # A scheduler's (or `kill`'s) SIGTERM: the run stops with the interrupt message and
+    # exit 130, its file saved, instead of dying with whatever it had not written yet.
+    import signal
+    import subprocess
+    import sys
+
+    (tmp_path / "long.toml").write_text(
+        '[run]\nname = "long"\nmembers = 2\nseed = 3\n[packing]\nn = 40\nphi = 0.76\n'
+        '[protocol]\np_max = 10.0\nstrain_step = 3e-3\nn_cycles = 200\n'
+        '[output]\nfigures = false\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "jaxgran", "run", str(tmp_path / "long.toml"),
+                             "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith("cycle 1/200 done"):
+            proc.send_signal(signal.SIGTERM)
+            break
+    rest = proc.communicate(timeout=600)[1]
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert "interrupted:" in rest and "rerun the same command to resume" in rest
+    assert "Traceback" not in rest
+    saved = Results.load(out)
+    assert 1 <= saved.cycles_done < 200 and not saved.header["complete"]
