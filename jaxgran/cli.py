@@ -309,6 +309,10 @@ def _plot(args) -> int:
         print(f"jaxgran plot: error: --member {args.member}: the run has {results.members} "
               f"members (0 .. {results.members - 1})", file=sys.stderr)
         return 2
+    for path in args.compare or ():  # before any work
+        if not path.exists():
+            raise InputError(f"--compare {path}: no such file or folder; name a run folder "
+                             "or an analysis.json")
     folder = args.to or args.folder / "figures"
     analysis = analyze(results, n_min=args.n_min, a_inf=_a_inf(args))
     figures = plot(results, folder, analysis, member=args.member)
@@ -329,12 +333,7 @@ def _plot(args) -> int:
     if args.compare:
         from jaxgran.plots_compare import load_analysis, plot_exponents
 
-        others = []
-        for path in args.compare:
-            if not path.exists():
-                raise InputError(f"--compare {path}: no such file or folder; name a run "
-                                 "folder or an analysis.json")
-            others.append(load_analysis(path, n_min=args.n_min))
+        others = [load_analysis(path, n_min=args.n_min) for path in args.compare]
         fig = plot_exponents([analysis] + others)
         fig.savefig(folder / "exponents.png", dpi=130)
         print(f"wrote {folder / 'exponents.png'}")
