@@ -314,7 +314,16 @@ def _plot(args) -> int:
             raise InputError(f"--compare {path}: no such file or folder; name a run folder "
                              "or an analysis.json")
     folder = args.to or args.folder / "figures"
-    analysis = analyze(results, n_min=args.n_min, a_inf=_a_inf(args))
+    perturbed, a_inf = None, None
+    if args.a_inf_from is not None:  # loaded once: the fit and fig_memory both use it
+        from jaxgran.analysis.asymptote import measured_a_inf
+
+        perturbed = Results.load(args.a_inf_from)
+        try:
+            a_inf = measured_a_inf(perturbed, skip=args.a_inf_skip)
+        except ValueError as err:
+            raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
+    analysis = analyze(results, n_min=args.n_min, a_inf=a_inf)
     figures = plot(results, folder, analysis, member=args.member)
     for line in [f"wrote {path}" for path in figures.paths] + figures.notes():
         print(line)
@@ -324,7 +333,7 @@ def _plot(args) -> int:
 
         destroyed = None if args.destroyed is None else Results.load(args.destroyed)
         try:
-            fig = plot_memory(results, Results.load(args.a_inf_from), destroyed,
+            fig = plot_memory(results, perturbed, destroyed,
                               n_min=args.n_min, skip=args.a_inf_skip)
         except (ValueError, NothingToPlot) as err:
             raise InputError(f"--a-inf-from {args.a_inf_from}: {err}") from None
