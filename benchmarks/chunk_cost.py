@@ -59,9 +59,9 @@ def measure(members: int, n: int, iterations: int, repeats: int) -> dict:
     run = build(configuration(members, n))
     m0 = start_members(run.model, run.relaxation, run.protocol, run.protocol_params,
                        run.system, run.state, 0)
-    chunk = jax.jit(lambda p, m, k: run_chunk(run.model, run.pair_fns,
-                                              method(run.model, run.relaxation),
-                                              run.protocol, p, m, k))
+    chunk = jit(lambda p, m, k: run_chunk(run.model, run.pair_fns,
+                                          method(run.model, run.relaxation),
+                                          run.protocol, p, m, k))
     steps = jnp.asarray(iterations, jnp.int32)
     out = jax.block_until_ready(chunk(run.protocol_params, m0, steps))
     done = int(out.iteration)
@@ -80,7 +80,7 @@ def measure(members: int, n: int, iterations: int, repeats: int) -> dict:
                         f.damping_power, f.mean_contact_force, f.num_contacts,
                         f.num_wall_contacts, f.normal_energy, f.tangential_energy)
             return f
-        return jax.jit(jax.vmap(one))
+        return jit(jax.vmap(one))
 
     timings = {}
     for name, lean in (("lean", True), ("full", False)):

@@ -63,7 +63,7 @@ def bench(n, dtype, steps):
     model, pair_fns, system, state = scene(n, dtype)
     dt = 0.05 * jg.critical_time_step(model, system.params, system.particles, 0.01)
 
-    @jax.jit
+    @jit
     def forces(system, state):
         def body(k, acc):
             res = jg.compute_forces(model, system.params, system.particles, system.walls,
@@ -73,7 +73,7 @@ def bench(n, dtype, steps):
             return acc + res.force[0, 0]
         return jax.lax.fori_loop(0, steps, body, jnp.zeros((), state.position.dtype))
 
-    @jax.jit
+    @jit
     def md(system, state):
         def body(s, _):
             return jg.verlet_step(model, pair_fns, system, s, dt)[0], None

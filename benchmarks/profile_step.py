@@ -164,7 +164,7 @@ def main():
     for number, (name, fn) in enumerate(stages):
         if chosen and number not in chosen:
             continue
-        g = jax.jit(fn)
+        g = jit(fn)
         jax.block_until_ready(g(system, state))
         best = float("inf")
         for _ in range(3):

@@ -47,7 +47,7 @@ def measure(n, members, iterations):
     tol = jg.Tolerance(force_tolerance=1e-300, absolute_force=0.0, kinetic_tolerance=1e-300,
                        energy_floor=1e-300, max_steps=iterations)
     config = jg.FireConfig(dt_start=bound / 12, dt_max=bound / 2, tolerance=tol)
-    relax = jax.jit(lambda sy, st: relax_batch(model, pair_fns, config, sy, st))
+    relax = jit(lambda sy, st: relax_batch(model, pair_fns, config, sy, st))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         jax.block_until_ready(relax(system, state))
@@ -62,7 +62,7 @@ def measure(n, members, iterations):
 
     # Members one after another, unbatched: plain vmap would turn the rebuild lax.cond into
     # a select that rebuilds every member at every step (issue 4), not a fair baseline.
-    verlet = jax.jit(run)
+    verlet = jit(run)
     solo = [(jax.tree_util.tree_map(lambda a, k=k: a[k], state),
              jax.tree_util.tree_map(lambda a, k=k: a[k], system)) for k in range(members)]
     jax.block_until_ready(verlet(*solo[0]))

@@ -60,6 +60,7 @@ _EXPORTS = {
     **dict.fromkeys(["Walls", "displace_walls", "make_walls"], "jaxgran.walls"),
     **dict.fromkeys(["Config", "ConfigError"], "jaxgran.config"),
     "Results": "jaxgran.results",
+    "jit": "jaxgran.compiler",
     "run": "jaxgran.runner",
     "analyze": "jaxgran.analysis.report",
     "plot": "jaxgran.plots",

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran import status as st
 from jaxgran.pytrees import replace
 from jaxgran.gradients.forward import replay, with_room
@@ -140,13 +141,13 @@ class LoopFit:
         # one plain replay first: the pair list gets the room the whole path needs
         self.state = with_room(model, pair_fns, config, system, state, target.displacement,
                                affine=affine)
-        self._value = jax.jit(self._pressure)
+        self._value = jit(self._pressure)
 
         def with_aux(theta):
             p, status = self._pressure(theta)
             return p, (p, status)
 
-        self._jac = jax.jit(jax.jacfwd(with_aux, has_aux=True))
+        self._jac = jit(jax.jacfwd(with_aux, has_aux=True))
 
     def params_of(self, theta) -> dict:
         values = {n: jnp.exp(t) for n, t in zip(self.names, theta)}

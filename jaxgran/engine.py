@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran.pytrees import replace
 from jaxgran.checks import pair_list_overlap
 from jaxgran.contact import ContactModel
@@ -59,7 +60,7 @@ def with_room(call, inputs, *, overflowed, regrow, what: str = "the work",
 @functools.lru_cache(maxsize=None)
 def _compiled_relax(model, pair_fns, config, batched: bool):
     fn = relax_batch if batched else relax_one
-    return jax.jit(functools.partial(fn, model, pair_fns, config))
+    return jit(functools.partial(fn, model, pair_fns, config))
 
 
 def check_relax_config(model, config, system: System, overlap: float) -> None:
@@ -182,7 +183,7 @@ def _compiled_chunk(model, pair_fns, steps: int, record: tuple):
             s, result = verlet_step(model, pair_fns, system, s, dt, global_damping)
             return s, {name: getattr(result, name) for name in record}
         return jax.lax.scan(body, state, None, length=steps)
-    return jax.jit(chunk)
+    return jit(chunk)
 
 
 def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: State,

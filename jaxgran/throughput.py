@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 import jaxgran as jg
 from jaxgran.pytrees import replace
 from jaxgran.protocol.ensemble import prepare_ensemble
@@ -61,7 +62,7 @@ def jaxgran_throughput(packings, velocities, dt, steps, dtype, devices, skin=SKI
     if len(devices) > 1:
         system, state = shard_ensemble((system, state), ensemble_mesh(devices))
 
-    @jax.jit
+    @jit
     def md(system, state):
         def body(s, _):
             return jg.verlet_step_batch(model, pair_fns, system, s, dt)[0], None

@@ -21,6 +21,8 @@ import numpy as np
 import optax
 import optax.tree_utils as otu
 
+from jaxgran.compiler import jit
+
 # Iterations without a lower loss after which the solver stops (machine precision reached;
 # the zoom linesearch may accept steps that do not decrease the loss at all).
 PATIENCE = 10
@@ -93,10 +95,10 @@ def solve(params, data: FitData, max_iterations, tol, *, offset: bool):
     return s.params, s.iteration, converged
 
 
-solve_one = jax.jit(solve, static_argnames="offset")
+solve_one = jit(solve, static_argnames="offset")
 
 
-@functools.partial(jax.jit, static_argnames="offset")
+@functools.partial(jit, static_argnames="offset")
 def solve_many(params, data: FitData, max_iterations, tol, *, offset: bool):
     """:func:`solve` over a leading resample axis of ``params`` and ``data``."""
     one = functools.partial(solve, max_iterations=max_iterations, tol=tol, offset=offset)

@@ -27,6 +27,7 @@ import math
 import jax
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran import engine
 from jaxgran.pytrees import replace
 from jaxgran.integrate import verlet_step
@@ -110,9 +111,9 @@ def with_room(model, pair_fns, system, state, dt, steps: int, *, global_damping=
     """
     if state.position.ndim != 2:
         raise ValueError("with_room takes one configuration (rollout is vmapped outside)")
-    fn = jax.jit(lambda s: rollout(model, pair_fns, system, s, dt, steps,
-                                   global_damping=global_damping, checkpoint=False,
-                                   check=False)[0].pairs)
+    fn = jit(lambda s: rollout(model, pair_fns, system, s, dt, steps,
+                               global_damping=global_damping, checkpoint=False,
+                               check=False)[0].pairs)
     ran = engine.with_room(
         lambda s: (s, fn(s)), state,
         overflowed=lambda out: bool(np.any(np.asarray(out[1].overflow))),

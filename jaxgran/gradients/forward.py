@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran import status as st
 from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.neighbors import Capacity, PairListFns
@@ -200,9 +201,9 @@ def run_replay(model, pair_fns, config, system, state, displacement, *, axis: in
         check_direction(model, tangent.params)
 
     def call(s):
-        fn = jax.jit(lambda sy: replay(model, pair_fns, config, sy, s, displacement, axis=axis,
-                                       affine=affine, keep_states=keep_states,
-                                       pressure_definition=pressure_definition))
+        fn = jit(lambda sy: replay(model, pair_fns, config, sy, s, displacement, axis=axis,
+                                   affine=affine, keep_states=keep_states,
+                                   pressure_definition=pressure_definition))
         if tangent is None:
             out = fn(system)
             return out, out
@@ -243,8 +244,8 @@ def doubled_room(pair_fns, state):
 def with_room(model, pair_fns, config, system, state, displacement, *, axis: int = 0,
               affine: bool = True, reallocations: int = 4):
     """``state`` with a pair capacity that lasts the whole replayed path (host side)."""
-    fn = jax.jit(lambda s: replay(model, pair_fns, config, system, s, displacement,
-                                  axis=axis, affine=affine)[2].status)
+    fn = jit(lambda s: replay(model, pair_fns, config, system, s, displacement,
+                              axis=axis, affine=affine)[2].status)
     ran = engine.with_room(lambda s: (s, fn(s)), state,
                     overflowed=lambda out: bool(np.any(np.asarray(out[1]) == st.OVERFLOW)),
                     regrow=lambda s, out: doubled_room(pair_fns, s), what="replay",

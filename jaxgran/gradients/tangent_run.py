@@ -13,6 +13,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran.pytrees import replace
 from jaxgran.gradients.quasistatic import Tangent, anchors_from_states, quasi_static_tangent
 
@@ -94,11 +95,11 @@ def loop_tangents(model, pair_fns, config, system, state, rows: dict, p_max: flo
                                          affine=affine, pressure_definition=pressure_definition)
     d_params = system_tangent(system, **direction).params
     check_direction(model, d_params)
-    tangent = jax.jit(jax.vmap(
-        lambda sy, s, a, dp: quasi_static_tangent(
-            model, sy, s, a, dp, axis=axis, newton=newton, settings=settings,
-            pressure_definition=pressure_definition),
-        in_axes=(0, 0, 1, 0), out_axes=1))
+    tangent = jit(jax.vmap(
+    lambda sy, s, a, dp: quasi_static_tangent(
+        model, sy, s, a, dp, axis=axis, newton=newton, settings=settings,
+        pressure_definition=pressure_definition),
+    in_axes=(0, 0, 1, 0), out_axes=1))
     d_out = tangent(system, start, anchors, d_params)
     n = state.position.shape[-2]
     shape = (len(paths), cycles.size)

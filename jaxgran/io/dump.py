@@ -46,6 +46,7 @@ def _contacts_fn(model):
     to the disks' forces."""
     import jax  # here, so that reading a dump needs no jax
 
+    from jaxgran.compiler import jit
     from jaxgran.contact import tangent
     from jaxgran.forces import pair_contacts
     from jaxgran.integrate import evaluate
@@ -59,7 +60,7 @@ def _contacts_fn(model):
         disks = evaluate(model, system, state, state.pairs, 0.0)
         return (geometry.touching, law.normal_force, law.tangential_force, force,
                 geometry.overlap, disks.force, disks.torque)
-    return jax.jit(jax.vmap(one))
+    return jit(jax.vmap(one))
 
 
 class TrajectoryDump:

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran import status as st
 from jaxgran.pytrees import replace
 from jaxgran.engine import stack_pair_lists, with_room
@@ -33,15 +34,15 @@ CHUNK_ITERATIONS = 4000
 
 @functools.lru_cache(maxsize=None)
 def _compiled_chunk(model, pair_fns, relax_config, protocol):
-    return jax.jit(functools.partial(run_chunk, model, pair_fns, method(model, relax_config),
-                                     protocol))
+    return jit(functools.partial(run_chunk, model, pair_fns, method(model, relax_config),
+                                 protocol))
 
 
 @functools.lru_cache(maxsize=None)
 def _compiled_start(model, relax_config, protocol, rows, turns):
     relaxer = method(model, relax_config)
-    return jax.jit(jax.vmap(lambda p, sy, s, c: init_member(
-        model, relaxer, protocol, p, sy, s, c, rows=rows, turns=turns)))
+    return jit(jax.vmap(lambda p, sy, s, c: init_member(
+    model, relaxer, protocol, p, sy, s, c, rows=rows, turns=turns)))
 
 
 def start_members(model, relax_config, protocol, params, system, state, first_cycle, *,
