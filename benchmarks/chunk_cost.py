@@ -28,6 +28,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.build import build  # noqa: E402
 from jaxgran.forces import compute_forces  # noqa: E402
 from jaxgran.protocol.drive import start_members  # noqa: E402

@@ -26,6 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.compiler import jit  # noqa: E402
 
 
 def scene(n, dtype, seed=0):

@@ -37,6 +37,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import force_vectors, pair_contacts, wall_contacts  # noqa: E402
 from jaxgran.engine import stack_pair_lists  # noqa: E402

@@ -25,6 +25,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.relax import relax_batch  # noqa: E402
 
