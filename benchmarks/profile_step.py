@@ -7,11 +7,13 @@ accumulation onto the disks (segment sums); the wall contacts alone; the whole
 energies, counts); the skin check; a forced rebuild of the pair list with the history
 remap; and a full batched Verlet step (``verlet_step_batch``) against plain ``vmap`` of
 ``verlet_step`` (which rebuilds every member at every step). Differences between
-consecutive stages are what each stage costs.
+consecutive stages are what each stage costs. Every stage's loop moves the positions and
+the velocities (by ~1e-30 of its carry), so that XLA cannot hoist the velocity gathers
+out of the loop; before 2026-12-23 only the positions moved and the stages undercounted.
 
     python benchmarks/profile_step.py [--members 10] [--n 1000] [--iterations 200]
         [--skin 0.3] [--pair-headroom 1.2] [--one-cutoff] [--stages a,b,...]
-        [--mu-wall 0.3] [--full-walls]
+        [--mu-wall 0.3] [--full-walls] [--fusions K]
 
 ``--one-cutoff`` lists every pair within ``2 R_max + skin`` (the list before issue 13)
 instead of the per-species ``R_i + R_j + skin``; ``--pair-headroom`` is the slots' head-room
@@ -41,6 +43,7 @@ from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import force_vectors, pair_contacts, wall_contacts  # noqa: E402
 from jaxgran.engine import stack_pair_lists  # noqa: E402
+from jaxgran.fusion_profile import fusion_times  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 
 
@@ -56,6 +59,10 @@ def main():
     parser.add_argument("--mu-wall", type=float, default=0.3)
     parser.add_argument("--full-walls", action="store_true",
                         help="tangential wall terms even at mu_wall = 0")
+    parser.add_argument("--fusions", type=int, default=0, metavar="K",
+                        help="also print the K longest XLA:CPU kernels of the full batched "
+                             "Verlet step, from the JAX profiler (times include its "
+                             "overhead)")
     args = parser.parse_args()
     b, n, k_iter = args.members, args.n, args.iterations
     model = jg.ContactModel(wall_friction=args.full_walls or args.mu_wall > 0)
@@ -78,15 +85,16 @@ def main():
           f"{jax.default_backend()}, {os.cpu_count()} cores")
 
     def pairs_of(sy, st, eps):
-        return pair_contacts(model, sy.params, sy.particles, st.position + eps, st.velocity,
-                             st.angular_velocity, st.pairs.idx, st.pairs.history, dt)
+        return pair_contacts(model, sy.params, sy.particles, st.position + eps,
+                             st.velocity + eps, st.angular_velocity + eps, st.pairs.idx,
+                             st.pairs.history, dt)
 
     def gather(sy, st, eps):
         x, idx = st.position + eps, st.pairs.idx
         i = jnp.where(idx[0] < n, idx[0], 0)
         j = jnp.where(idx[0] < n, idx[1], 0)
-        return (jnp.sum(x[i] - x[j]) + jnp.sum(st.velocity[i] - st.velocity[j])
-                + jnp.sum(st.angular_velocity[i] + st.angular_velocity[j])
+        v, w = st.velocity + eps, st.angular_velocity + eps
+        return (jnp.sum(x[i] - x[j]) + jnp.sum(v[i] - v[j]) + jnp.sum(w[i] + w[j])
                 + jnp.sum(sy.particles.radius[i] + sy.particles.radius[j]))
 
     def geometry(sy, st, eps):
@@ -111,12 +119,13 @@ def main():
 
     def walls(sy, st, eps):
         g, law_ = wall_contacts(model, sy.params, sy.particles, sy.walls, st.position + eps,
-                                st.velocity, st.angular_velocity, st.wall_history, dt)
+                                st.velocity + eps, st.angular_velocity + eps,
+                                st.wall_history, dt)
         return jnp.sum(force_vectors(g, law_)) + jnp.sum(law_.history)
 
     def forces(sy, st, eps, everything=False):
         r = jg.compute_forces(model, sy.params, sy.particles, sy.walls, st.position + eps,
-                              st.velocity, st.angular_velocity, st.pairs.idx,
+                              st.velocity + eps, st.angular_velocity + eps, st.pairs.idx,
                               st.pairs.history, st.wall_history, dt)
         if everything:
             return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(r))
@@ -174,6 +183,16 @@ def main():
             best = min(best, time.perf_counter() - t)
         print(f"{name:38s} {best / k_iter * 1e3:12.3f} {b * n * k_iter / best:15.3e}",
               flush=True)
+    if args.fusions:
+        g = jit(batched_step)
+        jax.block_until_ready(g(system, state))
+        times = fusion_times(g, system, state)
+        total = sum(t.seconds for t in times)
+        print(f"\nkernels of verlet_step_batch under the profiler: {total / k_iter * 1e3:.3f} "
+              f"ms per step in all; the {args.fusions} longest:")
+        for t in times[:args.fusions]:
+            print(f"  {t.seconds / k_iter * 1e3:8.3f} ms  {t.count / k_iter:5.1f}x per step  "
+                  f"{t.name}")
 
 
 if __name__ == "__main__":

@@ -122,20 +122,6 @@ def force_vectors(geometry, law):
             + law.tangential_force[..., None] * tangent(geometry.normal))
 
 
-def _accumulate(n, seg_i, seg_j, pair_f, torque_i, torque_j):
-    """(N, 3) sums of (F_x, F_y, tau) over the pair ends.
-
-    Force and torque travel together: one scatter per pair end instead of one per
-    quantity. The i ends are added first, then the j ends, each in slot order (slots are
-    sorted by pair key), so the sum does not depend on when the list was rebuilt.
-    Empty slots scatter into the extra row N, which is dropped.
-    """
-    end_i = jnp.stack([pair_f[:, 0], pair_f[:, 1], torque_i], axis=1)
-    end_j = jnp.stack([-pair_f[:, 0], -pair_f[:, 1], torque_j], axis=1)
-    zeros = jnp.zeros((n + 1, 3), pair_f.dtype)
-    return zeros.at[seg_i].add(end_i).at[seg_j].add(end_j)[:n]
-
-
 def _ordered_sum(terms):
     """Sum over the slot axis (0) in slot order, as a scatter into a single segment: a
     vectorised reduction groups its terms by the list's capacity, so a member would round
