@@ -4,8 +4,9 @@
 fusion, scatter, copy, while loop ...) with its duration. :func:`fusion_times` runs a
 compiled function under it and sums the durations by thunk name, so a kernel lever can be
 judged by what the full step spends, not by a stage timed on its own (docs/performance.md
-section 3a). Durations include the profiler's own overhead (a 10 x 1000 Verlet step takes
-5.6 ms under it against 3.4-3.8 ms without).
+section 3a). Durations include some of the profiler's overhead, which varies between
+traces (two traces of a 10 x 1000 Verlet step gave 5.6 and 3.56 ms per step, against 3.48
+ms timed without the profiler): compare kernels within one trace.
 """
 
 from __future__ import annotations
