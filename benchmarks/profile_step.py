@@ -2,7 +2,7 @@
 
 Each stage is timed on its own in a jitted ``lax.fori_loop`` over a stacked ensemble
 (``vmap``), cumulatively: gather the pair ends; + contact geometry; + contact law; +
-accumulation onto the disks (segment sums); the wall contacts alone; the whole
+accumulation onto the disks (fan-in gathers); the wall contacts alone; the whole
 ``compute_forces`` with only what a step uses, and with every diagnostic (stress,
 energies, counts); the skin check; a forced rebuild of the pair list with the history
 remap; and a full batched Verlet step (``verlet_step_batch``) against plain ``vmap`` of
@@ -41,7 +41,8 @@ import jax.numpy as jnp  # noqa: E402
 import jaxgran as jg  # noqa: E402
 from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
-from jaxgran.forces import force_vectors, pair_contacts, wall_contacts  # noqa: E402
+from jaxgran.forces import force_vectors, pair_contacts, sum_pair_ends  # noqa: E402
+from jaxgran.forces import wall_contacts  # noqa: E402
 from jaxgran.engine import stack_pair_lists  # noqa: E402
 from jaxgran.fusion_profile import fusion_times  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
@@ -107,14 +108,10 @@ def main():
 
     def accumulate(sy, st, eps):
         g, law_ = pairs_of(sy, st, eps)
-        idx = st.pairs.idx
-        valid = idx[0] < n
-        seg = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
         pf = force_vectors(g, law_)
-        f = jax.ops.segment_sum(jnp.concatenate([pf, -pf]), seg, num_segments=n + 1)
-        t = jax.ops.segment_sum(jnp.concatenate([-g.arm_i * law_.tangential_force,
-                                                 -g.arm_j * law_.tangential_force]),
-                                seg, num_segments=n + 1)
+        f = sum_pair_ends(st.pairs.idx, n, pf, -pf, st.pairs.fan_in)
+        t = sum_pair_ends(st.pairs.idx, n, -g.arm_i * law_.tangential_force,
+                          -g.arm_j * law_.tangential_force, st.pairs.fan_in)
         return jnp.sum(f) + jnp.sum(t) + jnp.sum(law_.history)
 
     def walls(sy, st, eps):
@@ -126,7 +123,8 @@ def main():
     def forces(sy, st, eps, everything=False):
         r = jg.compute_forces(model, sy.params, sy.particles, sy.walls, st.position + eps,
                               st.velocity + eps, st.angular_velocity + eps, st.pairs.idx,
-                              st.pairs.history, st.wall_history, dt)
+                              st.pairs.history, st.wall_history, dt,
+                              fan_in=st.pairs.fan_in)
         if everything:
             return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(r))
         return (jnp.sum(r.force) + jnp.sum(r.torque) + jnp.sum(r.pair_history)
@@ -160,7 +158,7 @@ def main():
         ("gather pair ends", looped(gather)),
         ("+ contact geometry", looped(geometry)),
         ("+ contact law", looped(law)),
-        ("+ segment sums onto disks", looped(accumulate)),
+        ("+ sums onto disks (fan-in)", looped(accumulate)),
         ("wall contacts alone", looped(walls)),
         ("compute_forces (what a step uses)", looped(forces)),
         ("compute_forces (every diagnostic)", looped(lambda a, c, e: forces(a, c, e, True))),

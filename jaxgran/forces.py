@@ -1,7 +1,9 @@
 """Total forces and torques on every disk from disk–disk and disk–wall contacts.
 
 One evaluation gathers the pairs of the half list, runs the contact law once per pair
-(Newton's third law by construction), scatters with segment sums, and adds the N x 4
+(Newton's third law by construction: the second disk gets the exact negative of the first
+one's force), sums each disk's pair ends along its row of the fan-in table (a gather; a
+segment sum, the same terms in the same order, when no table is given), and adds the N x 4
 disk–wall contacts, which need no list. It also returns what a step row needs: wall forces,
 Love–Weber stress, contact counts and energies.
 """
@@ -122,6 +124,29 @@ def force_vectors(geometry, law):
             + law.tangential_force[..., None] * tangent(geometry.normal))
 
 
+def sum_pair_ends(idx, n, first, second, fan_in):
+    """(N, ...) sums over each disk's pair ends: ``first`` (C, ...) at the first disks,
+    ``second`` at the second ones.
+
+    With the fan-in table (N, W) of the list, a gather along each row, added column by
+    column: the terms and the order of a segment sum over the 2C ends, hence its bits,
+    without its one-term-at-a-time scatter. Without a table (``None``), the segment sum.
+    """
+    if fan_in is None:
+        valid = idx[0] < n
+        segments = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
+        return jax.ops.segment_sum(jnp.concatenate([first, second]), segments,
+                                   num_segments=n + 1)[:n]
+    ends = jnp.concatenate([first, second, jnp.zeros((1,) + first.shape[1:], first.dtype)])
+    gathered = ends.at[fan_in].get(mode="promise_in_bounds")
+    total = jnp.zeros((n,) + first.shape[1:], first.dtype)
+    if fan_in.shape[1] > 32:  # the all-pairs reference's N - 1 columns: a loop, same order
+        return jax.lax.fori_loop(0, fan_in.shape[1], lambda k, t: t + gathered[:, k], total)
+    for k in range(fan_in.shape[1]):
+        total = total + gathered[:, k]
+    return total
+
+
 def _ordered_sum(terms):
     """Sum over the slot axis (0) in slot order, as a scatter into a single segment: a
     vectorised reduction groups its terms by the list's capacity, so a member would round
@@ -148,6 +173,7 @@ def compute_forces(
     pair_history: jnp.ndarray,
     wall_history: jnp.ndarray,
     dt=0.0,
+    fan_in=None,
 ) -> ForceResult:
     """Forces, torques and new histories for one configuration.
 
@@ -160,6 +186,8 @@ def compute_forces(
       pair_history, wall_history: (C,) and (N, 4) tangential histories.
       dt: time over which the histories advance with the relative tangential velocity;
         0 gives a pure force evaluation that leaves the history unchanged.
+      fan_in: the list's fan-in table (:attr:`~jaxgran.neighbors.PairList.fan_in`), or
+        None to sum the pair ends with a segment sum (the same bits, slower).
 
     Returns:
       A :class:`ForceResult`.
@@ -171,9 +199,6 @@ def compute_forces(
                            angular_velocity, wall_history, dt)
     pair_f = force_vectors(pg, pl)
     wall_f = force_vectors(wg, wl)
-    valid = idx[0] < n
-    seg_i = jnp.where(valid, idx[0], n)
-    seg_j = jnp.where(valid, idx[1], n)
     if model.friction:
         torque_i = -pg.arm_i * pl.tangential_force
         torque_j = -pg.arm_j * pl.tangential_force
@@ -182,12 +207,9 @@ def compute_forces(
     else:
         torque_i = torque_j = jnp.zeros_like(pl.tangential_force)
         wall_torque = jnp.zeros(n, position.dtype)
-    # One segment sum over both ends of every pair: each pair is evaluated once.
-    segments = jnp.concatenate([seg_i, seg_j])
-    force = jax.ops.segment_sum(jnp.concatenate([pair_f, -pair_f]), segments,
-                                num_segments=n + 1)[:n] + _sum_walls(wall_f)
-    torque = jax.ops.segment_sum(jnp.concatenate([torque_i, torque_j]), segments,
-                                 num_segments=n + 1)[:n] + wall_torque
+    # Both ends of every pair, each pair evaluated once.
+    force = sum_pair_ends(idx, n, pair_f, -pair_f, fan_in) + _sum_walls(wall_f)
+    torque = sum_pair_ends(idx, n, torque_i, torque_j, fan_in) + wall_torque
     # The pair sums (stress, energies, dissipation) in slot order. Each group is its own
     # scatter, so that XLA drops the groups a caller does not use (an MD step needs only
     # the dissipation; one scatter of every column cost a step 10 %).

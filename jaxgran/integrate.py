@@ -35,7 +35,8 @@ def evaluate(model: ContactModel, system: System, state: State, pairs: PairList,
     """Contact forces at ``state``'s positions and velocities with ``pairs``."""
     return compute_forces(model, system.params, system.particles, system.walls,
                           state.position, state.velocity, state.angular_velocity,
-                          pairs.idx, pairs.history, state.wall_history, dt)
+                          pairs.idx, pairs.history, state.wall_history, dt,
+                          fan_in=pairs.fan_in)
 
 
 def initial_state(model: ContactModel, system: System, position, pairs: PairList,

@@ -15,9 +15,16 @@ order, into the slots the force kernel loops over at every evaluation. Those slo
 less head-room (``pair_headroom``) than jax-md's buffer: every slot costs a full contact
 evaluation, used or not.
 
-Overflow of jax-md's fixed buffers (neighbour or cell list) sets a sticky flag inside
-``jit``; the host then reallocates with more room and redoes the work
-(:func:`jaxgran.engine` does this), so a contact is never dropped silently.
+Each rebuild also writes the *fan-in table* (N, W): for every disk, the slots of the pair
+ends it is an end of, in the order a segment sum visits them (first the slots where it is
+the first disk, then those where it is the second, each in slot order). The force kernel
+sums a disk's contacts by gathering along its row instead of scattering the pair forces
+(:func:`jaxgran.forces.compute_forces`): the same terms in the same order, so the same bits.
+
+Overflow of jax-md's fixed buffers (neighbour or cell list), of the pair slots or of the
+fan-in table's width sets a sticky flag inside ``jit``; the host then reallocates with more
+room and redoes the work (:func:`jaxgran.engine` does this), so a contact is never dropped
+silently.
 """
 
 from __future__ import annotations
@@ -49,6 +56,9 @@ class PairList:
       radius: (N,) disk radii: a pair is listed within ``R_i + R_j + skin``.
       needed: () int, the most pairs within reach at any rebuild since allocation (what a
         reallocation after an overflow of the slots must hold).
+      fan_in: (N, W) int, the fan-in table (:func:`fan_in_table`) of ``idx``: row i holds
+        the positions, in the 2C pair ends (first ends, then second ends), of disk i's
+        ends; unused entries hold 2C.
       neighbors: the jax-md ``NeighborList`` (None for the all-pairs reference).
     """
 
@@ -59,6 +69,7 @@ class PairList:
     rebuilds: jnp.ndarray
     radius: jnp.ndarray
     needed: jnp.ndarray
+    fan_in: jnp.ndarray
     neighbors: object = None
 
     @property
@@ -74,11 +85,13 @@ class Capacity:
       pairs: slots of the pair list, what the force kernel loops over.
       candidates: jax-md's neighbour buffer (pairs within ``2 R_max + skin``); 0 if none.
       cells: jax-md's cell-list capacity; 0 if none.
+      fan_in: width W of the fan-in table (the most pair ends one disk may have).
     """
 
     pairs: int = 0
     candidates: int = 0
     cells: int = 0
+    fan_in: int = 0
 
     def union(self, other: "Capacity") -> "Capacity":
         """The larger of each size."""
@@ -93,6 +106,49 @@ def pair_keys(idx: jnp.ndarray, num_particles: int) -> jnp.ndarray:
     dtype = jnp.int64 if idx.dtype == jnp.int64 else jnp.int32
     key = i.astype(dtype) * num_particles + j.astype(dtype)
     return jnp.where(valid, key, jnp.iinfo(dtype).max)
+
+
+def fan_in_table(idx: jnp.ndarray, num_particles: int, width: int):
+    """The fan-in table of a pair list and the most ends any disk has.
+
+    The 2C pair ends are the first ends (slot s, the first disk) followed by the second
+    ends (slot C + s). Row i of the table lists the ends of disk i in that order, which is
+    the order a segment sum over ``concatenate([first, second])`` adds them in; entries past
+    the disk's count hold 2C (a zero row the kernel appends). A disk with more than
+    ``width`` ends is cut: the caller flags the overflow from the returned count.
+
+    Returns:
+      ``(table, most)``: (N, width) int32 and () int32.
+    """
+    n, c = num_particles, idx.shape[1]
+    valid = idx[0] < n
+    segment = jnp.concatenate([jnp.where(valid, idx[0], n), jnp.where(valid, idx[1], n)])
+    order = jnp.argsort(segment, stable=True)
+    sorted_segment = segment[order]
+    disks = jnp.arange(n, dtype=segment.dtype)
+    start = jnp.searchsorted(sorted_segment, disks, side="left")
+    count = jnp.searchsorted(sorted_segment, disks, side="right") - start
+    k = jnp.arange(width)
+    position = jnp.clip(start[:, None] + k[None, :], 0, 2 * c - 1)
+    table = jnp.where(k[None, :] < count[:, None], order[position], 2 * c)
+    return table.astype(jnp.int32), jnp.max(count, initial=0).astype(jnp.int32)
+
+
+def fan_in_width(most: int) -> int:
+    """Width of a fan-in table allocated for disks with up to ``most`` ends: a fifth more,
+    at least two more (each column costs every evaluation a gather)."""
+    return max(int(np.ceil(1.2 * most)), most + 2)
+
+
+def most_ends(idx, num_particles: int) -> int:
+    """The most pair ends any disk has in ``idx`` (host side; a stacked batch: over all)."""
+    idx = np.asarray(idx).reshape(-1, 2, np.asarray(idx).shape[-1])
+    most = 0
+    for one in idx:
+        ends = one[one < num_particles]
+        if ends.size:
+            most = max(most, int(np.bincount(ends, minlength=num_particles).max()))
+    return most
 
 
 def remap_history(old_idx, old_history, new_idx, num_particles: int) -> jnp.ndarray:
@@ -220,23 +276,29 @@ class PairListFns:
         history = jnp.zeros(idx.shape[1], dtype)
         if previous is not None:
             history = remap_history(previous.idx, previous.history, idx, n).astype(dtype)
+        width = max(fan_in_width(most_ends(idx, n)), room.fan_in)
+        if self.mode == "all_pairs":
+            width = max(n - 1, room.fan_in, 1)
+        fan_in, _ = fan_in_table(idx, n, width)
         return PairList(idx=idx, history=history, reference_position=position,
                         overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
-                        radius=radius, needed=needed, neighbors=nbrs)
+                        radius=radius, needed=needed, fan_in=fan_in, neighbors=nbrs)
 
     @staticmethod
     def capacity(pairs: PairList) -> Capacity:
         """The buffer sizes of a list (one member or a stacked batch: they are static)."""
         nbrs = pairs.neighbors
+        width = int(pairs.fan_in.shape[-1])
         if nbrs is None:
-            return Capacity(pairs=pairs.capacity)
+            return Capacity(pairs=pairs.capacity, fan_in=width)
         return Capacity(pairs=pairs.capacity, candidates=int(nbrs.max_occupancy),
-                        cells=int(nbrs.cell_list_capacity or 0))
+                        cells=int(nbrs.cell_list_capacity or 0), fan_in=width)
 
     def grown(self, *overflowed: PairList) -> Capacity:
         """Buffer sizes that answer the overflow the lists (members or stacked batches)
         reported: the pair slots sized from the pairs found within reach (and at least
-        1.25 times what they had), jax-md's buffers doubled where they overflowed."""
+        1.25 times what they had), jax-md's buffers doubled where they overflowed, the
+        fan-in table widened past the most ends a disk had (at least 1.25 times)."""
         room = Capacity()
         for pairs in overflowed:
             have = self.capacity(pairs)
@@ -248,6 +310,10 @@ class PairListFns:
                 # reallocates a bounded number of times, whatever the head-room
                 slots = max(int(np.ceil(needed * self.pair_headroom)),
                             int(np.ceil(1.25 * have.pairs)))
+            fan_in = have.fan_in
+            most = most_ends(pairs.idx, pairs.fan_in.shape[-2])
+            if most > have.fan_in:
+                fan_in = max(fan_in_width(most), int(np.ceil(1.25 * have.fan_in)))
             candidates, cells = have.candidates, have.cells
             if pairs.neighbors is not None:
                 codes = np.asarray(pairs.neighbors.error.code).ravel()
@@ -257,7 +323,7 @@ class PairListFns:
                     candidates = max(2 * candidates, 16)
                 if np.any(hit & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
                     cells = max(2 * cells, 2)
-            room = room.union(Capacity(slots, candidates, cells))
+            room = room.union(Capacity(slots, candidates, cells, fan_in))
         return room
 
     def grow(self, position, overflowed: PairList, *, previous: PairList) -> PairList:
@@ -307,10 +373,13 @@ class PairListFns:
         idx = _compact(candidates, keep, n, pairs.capacity)
         history = (remap_history(pairs.idx, pairs.history, idx, n) if friction
                    else pairs.history)
-        overflow = pairs.overflow | (nbrs.did_buffer_overflow != 0) | (count > pairs.capacity)
+        fan_in, most = fan_in_table(idx, n, pairs.fan_in.shape[-1])
+        overflow = (pairs.overflow | (nbrs.did_buffer_overflow != 0) | (count > pairs.capacity)
+                    | (most > pairs.fan_in.shape[-1]))
         return PairList(idx=idx, history=history, reference_position=position,
                         overflow=overflow, rebuilds=pairs.rebuilds + 1, radius=pairs.radius,
-                        needed=jnp.maximum(pairs.needed, count), neighbors=nbrs)
+                        needed=jnp.maximum(pairs.needed, count), fan_in=fan_in,
+                        neighbors=nbrs)
 
     def update_batch(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
         """:meth:`update` for a stacked batch, with one rebuild decision for all members.

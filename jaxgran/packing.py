@@ -146,7 +146,8 @@ def _headroom(room: Capacity, used: Capacity) -> Capacity:
         return have if need <= have else int(np.ceil(factor * need))
     return Capacity(pairs=grow(room.pairs, used.pairs, 1.25),
                     candidates=grow(room.candidates, used.candidates, 1.25),
-                    cells=grow(room.cells, used.cells, 1.5))
+                    cells=grow(room.cells, used.cells, 1.5),
+                    fan_in=grow(room.fan_in, used.fan_in, 1.25))
 
 
 def box_lengths(radius, phi: float, aspect: float) -> np.ndarray:

@@ -56,6 +56,45 @@ def test_rebuild_schedules_match_all_pairs_reference(packing):
         np.testing.assert_array_equal(other[1], ref[1])
 
 
+def test_fan_in_sums_equal_the_segment_sums_bit_for_bit(packing):
+    """Every field of a force evaluation (forces, torques, histories, stress, tallies) with
+    the fan-in table equals the segment sums' (the same terms in the same order), moving
+    disks and advancing histories included."""
+    model, pair_fns, system, state = make_scene(N, phi=0.84, packing=packing)
+    rng = np.random.default_rng(2)
+    velocity = jnp.asarray(rng.normal(size=(N, 2)))
+    omega = jnp.asarray(rng.normal(size=N))
+    p = state.pairs
+    assert int(jnp.max(p.fan_in)) == 2 * p.capacity  # rows end in the zero row
+    history = jnp.asarray(rng.normal(size=p.capacity) * 1e-3)
+
+    def evaluate(fan_in):
+        return jg.compute_forces(model, system.params, system.particles, system.walls,
+                                 state.position, velocity, omega, p.idx, history,
+                                 state.wall_history, 1e-3, fan_in=fan_in)
+
+    gathered, scattered = jax.jit(evaluate)(p.fan_in), jax.jit(evaluate)(None)
+    assert int(gathered.num_contacts) > N  # a jammed scene: many contacts per disk
+    for name, value in vars(scattered).items():
+        np.testing.assert_array_equal(np.asarray(getattr(gathered, name)), np.asarray(value),
+                                      err_msg=name)
+
+
+def test_a_disk_past_the_fan_in_width_is_flagged_and_regrown(packing):
+    """A table too narrow for the busiest disk would drop its contacts from the sums: the
+    rebuild flags the overflow and the regrown list is wide enough again."""
+    model, pair_fns, system, state = make_scene(N, phi=0.84, packing=packing)
+    pairs = state.pairs
+    most = int(jnp.max(jnp.sum(pairs.fan_in < 2 * pairs.capacity, axis=1)))
+    narrow = jg.PairList(**{**pairs.__dict__, "fan_in": pairs.fan_in[:, :most - 1]})
+    rebuilt = jax.jit(pair_fns.rebuild)(state.position, narrow)
+    assert bool(rebuilt.overflow)
+    assert pair_fns.grown(rebuilt).fan_in >= most
+    grown = pair_fns.grow(state.position, rebuilt, previous=narrow)
+    assert not bool(grown.overflow) and grown.fan_in.shape[1] >= most
+    np.testing.assert_array_equal(np.asarray(grown.idx), np.asarray(pairs.idx))
+
+
 @pytest.mark.integration  # MD, regrown list vs ample, ~30 s CPU (fast tier: the next test)
 def test_overflow_is_detected_and_redone_with_more_room(packing):
     # Capacity exactly the initial occupancy: the first rebuild that meets a new pair

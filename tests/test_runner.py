@@ -156,6 +156,34 @@ def test_resume_after_any_chunk_is_bit_identical(straight, tmp_path, monkeypatch
         np.testing.assert_array_equal(resumed.table[key], value, err_msg=key)
 
 
+def test_a_checkpoint_from_before_the_fan_in_tables_resumes_the_same_state(tmp_path):
+    """A results file written before the pair lists carried fan-in tables (two leaves
+    fewer) is put back with the tables rebuilt from its pair indices: every leaf equals
+    the one restored from the current format; a checkpoint missing anything else is
+    refused."""
+    import jax
+
+    from jaxgran.build import build
+    from jaxgran.checkpoint import restore_members
+
+    run(TINY.replace(protocol={"n_cycles": 1}), tmp_path, progress=False)
+    saved = Results.load(tmp_path)
+    r = build(TINY, bound=saved.header["relaxation"]["verlet_bound"])
+    members = restore_members(r, saved.checkpoint, saved.header)
+    paths = jax.tree_util.tree_flatten_with_path(members)[0]
+    tables = {k for k, (path, _) in enumerate(paths) if path[-1].name == "fan_in"}
+    assert len(tables) == 2 and len(paths) == len(saved.checkpoint)
+    kept = [saved.checkpoint[f"leaf{k:03d}"] for k in range(len(paths)) if k not in tables]
+    older = {f"leaf{k:03d}": value for k, value in enumerate(kept)}
+    again = restore_members(r, older, saved.header)
+    for (path, want), got in zip(paths, jax.tree_util.tree_leaves(again)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want),
+                                      err_msg=jax.tree_util.keystr(path))
+    del older[f"leaf{len(kept) - 1:03d}"]
+    with pytest.raises(ConfigError, match="another jaxgran version"):
+        restore_members(r, older, saved.header)
+
+
 def test_another_configuration_is_refused(straight):
     out, _ = straight
     with pytest.raises(ConfigError, match="another configuration"):

@@ -229,7 +229,8 @@ def doubled_room(pair_fns, state):
     static in its scan, so an overflow anywhere on the path, of the pair slots or of
     jax-md's buffers, is met by starting it with more room)."""
     have = PairListFns.capacity(state.pairs)
-    room = Capacity(pairs=2 * have.pairs, candidates=2 * have.candidates, cells=2 * have.cells)
+    room = Capacity(pairs=2 * have.pairs, candidates=2 * have.candidates, cells=2 * have.cells,
+                    fan_in=2 * have.fan_in)
     if state.position.ndim == 2:
         pairs = pair_fns.allocate(state.position, previous=state.pairs, room=room)
     else:

@@ -103,7 +103,8 @@ def restore_state(model, pair_fns, system, state, saved: dict):
                        history=jnp.asarray(saved["pair_history"][k], dtype),
                        reference_position=x, overflow=jnp.zeros((), bool),
                        rebuilds=jnp.zeros((), jnp.int32), radius=radius,
-                       needed=jnp.zeros((), jnp.int32))
+                       needed=jnp.zeros((), jnp.int32),
+                       fan_in=jnp.zeros((x.shape[0], 0), jnp.int32))
         lists.append(pair_fns.allocate(x, previous=old))
     lists = stack_pair_lists(pair_fns, [jnp.asarray(x, dtype) for x in saved["position"]],
                              lists)

@@ -298,7 +298,8 @@ def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
         force_system = select(shaking, system, force_system)
     pairs = pair_fns.update_batch(position, state.pairs, friction=model.friction)
     forces = jax.vmap(lambda sy, x, v, w, p, h, t: compute_forces(
-        model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t))(
+        model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t,
+        fan_in=p.fan_in))(
         force_system, position, velocity, omega, pairs, state.wall_history, dt)
     landed = jax.vmap(relaxer.land)(system, relax_move, pairs, forces)
 
