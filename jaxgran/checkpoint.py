@@ -87,7 +87,8 @@ def _fan_in_leaves(members) -> tuple:
 
 def _saved_names(names, count: int, missing) -> dict:
     """Leaf number -> saved array name, the leaves ``missing`` skipped."""
-    numbers = [k for k in range(count) if k not in set(missing)]
+    skipped = set(missing)
+    numbers = [k for k in range(count) if k not in skipped]
     return dict(zip(numbers, names))
 
 
