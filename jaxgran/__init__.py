@@ -2,7 +2,8 @@
 
 Reduced units throughout: length = small-disk diameter, mass = disk mass. The library never
 changes ``jax.config``; enable float64 yourself (``jax.config.update("jax_enable_x64",
-True)``) when you need it, as the CLI and the tests do.
+True)``) when you need it, as the CLI and the tests do. Importing it adds one XLA:CPU flag
+to ``XLA_FLAGS`` (:mod:`jaxgran.xla_flags`), so import it before the first JAX computation.
 
 Layout (one responsibility per module):
   contact/   geometry, Hertz–Mindlin and Hooke laws, Coulomb cap with reset ratio
@@ -38,6 +39,10 @@ import sys
 import types
 
 __version__ = "0.1.0"
+
+from jaxgran.xla_flags import add_process_flag as _add_process_flag
+
+_add_process_flag()  # before JAX starts a backend; see jaxgran/xla_flags.py
 
 # Public name -> the module that defines it, imported on first access.
 _EXPORTS = {

@@ -8,11 +8,13 @@ its params, the pair lists, and the stacked system and state.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import multi_output_fusion_active
 from jaxgran.config import Config
 from jaxgran.contact import ContactModel, contact_params
 from jaxgran.integrate import critical_time_step
@@ -75,6 +77,12 @@ def build(config: Config, packings: list | None = None, *,
     resumed run keeps the one its header recorded, so that it resumes bit for bit when a
     later jaxgran computes the bound differently).
     """
+    if not multi_output_fusion_active():
+        warnings.warn("XLA:CPU's multi-output fusions are off in this process (JAX started "
+                      "its backend before `import jaxgran`, or XLA_FLAGS sets "
+                      "xla_backend_extra_options): a training run is up to 1.9x slower; "
+                      "import jaxgran before the first JAX computation",
+                      RuntimeWarning, stacklevel=2)
     packings = build_packings(config) if packings is None else packings
     model, params = build_model(config)
     shared, sizing = params, params

@@ -1,5 +1,6 @@
 """jaxgran.jit: every library program compiles with jaxgran's XLA options, the options
-reach the compiler, a user's XLA_FLAGS win, and the MD motion keeps its bits."""
+reach the compiler, a user's XLA_FLAGS win, the process flag of jaxgran.xla_flags takes
+effect, and the MD motion is the same up to rounding."""
 
 import pathlib
 
@@ -7,7 +8,7 @@ import jax
 import numpy as np
 
 import jaxgran as jg
-from jaxgran import compiler
+from jaxgran import compiler, xla_flags
 
 from conftest import make_scene
 
@@ -24,10 +25,32 @@ def test_user_xla_flags_name_the_option_and_win(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     assert compiler.compiler_options() == compiler.COMPILER_OPTIONS
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot")
+    assert compiler.compiler_options() == {"xla_cpu_use_fusion_emitters": False}
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot "
+                                    "--xla_cpu_use_fusion_emitters=true")
     assert compiler.compiler_options() == {}
 
 
-def test_option_reaches_the_compiler_and_md_keeps_its_bits():
+def test_process_flag_is_appended_unless_the_user_sets_backend_options():
+    env = {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    xla_flags.add_process_flag(env)
+    assert env["XLA_FLAGS"] == ("--xla_force_host_platform_device_count=2 "
+                                + xla_flags.PROCESS_FLAG)
+    env = {}
+    xla_flags.add_process_flag(env)
+    assert env["XLA_FLAGS"] == xla_flags.PROCESS_FLAG
+    for own in ("--xla_backend_extra_options=foo", "--xla_cpu_use_fusion_emitters=true"):
+        env = {"XLA_FLAGS": own}
+        xla_flags.add_process_flag(env)
+        assert env["XLA_FLAGS"] == own
+
+
+def test_multi_output_fusions_are_on_in_this_process():
+    # conftest imports jaxgran before any JAX computation, as a user should
+    assert compiler.multi_output_fusion_active()
+
+
+def test_options_reach_the_compiler_and_md_agrees_to_rounding():
     model, pair_fns, system, state = make_scene(80)
     rng = np.random.default_rng(2)
     state = jg.State(**{**state.__dict__,
@@ -40,7 +63,9 @@ def test_option_reaches_the_compiler_and_md_keeps_its_bits():
 
     ours = jg.jit(run)
     assert "%ynn_fusion" not in ours.lower(state).compile().as_text()
+    # the emitters differ, so the roundings may; 300 steps keep them far below the physics
     a, b = jax.jit(run)(state), ours(state)
     assert int(a.pairs.rebuilds) >= 1
-    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.pairs.idx, b.pairs.idx)
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.velocity, b.velocity, rtol=1e-9, atol=1e-12)
