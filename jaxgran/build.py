@@ -80,8 +80,9 @@ def build(config: Config, packings: list | None = None, *,
     if not multi_output_fusion_active():
         warnings.warn("XLA:CPU's multi-output fusions are off in this process (JAX started "
                       "its backend before `import jaxgran`, or XLA_FLAGS sets "
-                      "xla_backend_extra_options): a training run is up to 1.9x slower; "
-                      "import jaxgran before the first JAX computation",
+                      "xla_backend_extra_options or xla_cpu_use_fusion_emitters): a "
+                      "training run is up to 1.9x slower; import jaxgran before the "
+                      "first JAX computation",
                       RuntimeWarning, stacklevel=2)
     packings = build_packings(config) if packings is None else packings
     model, params = build_model(config)

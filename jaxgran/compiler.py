@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 
 import jax
 
@@ -67,8 +68,6 @@ def multi_output_fusion_active() -> bool:
     False when JAX started its backend before ``import jaxgran`` or the user's
     ``XLA_FLAGS`` set other backend options. Compiles a two-output probe once; True on
     other backends, where the flag does not apply."""
-    import re
-
     import jax.numpy as jnp
 
     if jax.default_backend() != "cpu":
