@@ -147,7 +147,7 @@ def sum_pair_ends(idx, n, first, second, fan_in):
     return total
 
 
-def _ordered_sum(terms):
+def slot_sum(terms):
     """Sum over the slot axis (0) in slot order, as a scatter into a single segment: a
     vectorised reduction groups its terms by the list's capacity, so a member would round
     differently in a batch (whose lists share the largest capacity) and alone. The wall
@@ -218,9 +218,9 @@ def compute_forces(
                               pg.branch[:, 0] * weighted[:, 1],
                               pg.branch[:, 1] * weighted[:, 0],
                               pg.branch[:, 1] * weighted[:, 1]], axis=1)
-    pair_stress = _ordered_sum(stress_terms).reshape(2, 2) / walls.area
+    pair_stress = slot_sum(stress_terms).reshape(2, 2) / walls.area
     pair_normal, pair_normal_energy, pair_tangential_energy, pair_slip, pair_damping = (
-        _ordered_sum(x) for x in (pl.normal_force, pl.normal_energy, pl.tangential_energy,
+        slot_sum(x) for x in (pl.normal_force, pl.normal_energy, pl.tangential_energy,
                                   pl.slip_energy, pl.damping_power))
     stress = pair_stress + love_weber_stress(wg.branch, wall_f, wg.touching, walls.area)
     contact_point = position[:, None, :] - wg.branch

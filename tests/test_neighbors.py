@@ -1,11 +1,14 @@
 """Neighbour lists: rebuild schedules against the all-pairs reference, overflow handling."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jaxgran as jg
+from jaxgran.forces import slot_sum
 
 from conftest import make_scene
 
@@ -158,3 +161,32 @@ def test_vmap_over_three_configurations_matches_python_loop():
                                    np.asarray(single.state.position), rtol=0, atol=1e-9)
         np.testing.assert_allclose(np.asarray(batched.forces.stress[k]),
                                    np.asarray(single.forces.stress), rtol=1e-10)
+
+
+def test_slot_sums_do_not_depend_on_empty_slots():
+    """A member's list in a batch has the batch's largest capacity: more empty slots (zero
+    terms) at the end. The pair sums (stress, energies, dissipation) must keep their bits,
+    alone and vmapped, for the in-flight driver's member-against-alone identity; a plain
+    vectorised sum does not (it groups the terms by the length)."""
+    rng = np.random.default_rng(3)
+    own = [rng.normal(size=(size, 4)) * 10.0 ** rng.uniform(-3, 3, size=(size, 1))
+           for size in (300, 291, 17)]
+    alone = [np.asarray(jax.jit(slot_sum)(jnp.asarray(t))) for t in own]
+    for extra in (5, 37, 700):  # within the last block, a few blocks, many
+        capacity = 300 + extra
+        batch = jnp.asarray(np.stack([np.concatenate([t, np.zeros((capacity - len(t), 4))])
+                                      for t in own]))
+        batched = np.asarray(jax.jit(jax.vmap(slot_sum))(batch))
+        for k, want in enumerate(alone):
+            np.testing.assert_array_equal(batched[k], want, err_msg=f"member {k}, +{extra}")
+            np.testing.assert_array_equal(np.asarray(jax.jit(slot_sum)(batch[k])), want)
+
+
+def test_slot_sum_is_close_to_the_exact_sum():
+    rng = np.random.default_rng(4)
+    for size in (1, 15, 16, 17, 300, 5000):
+        terms = rng.normal(size=(size, 3)) * 10.0 ** rng.uniform(-3, 3, size=(size, 1))
+        got = np.asarray(slot_sum(jnp.asarray(terms)))
+        exact = [math.fsum(terms[:, k]) for k in range(3)]
+        np.testing.assert_allclose(got, exact, rtol=0, atol=1e-13 * np.abs(terms).sum(0).max())
+    assert float(slot_sum(jnp.zeros((0,)))) == 0.0
