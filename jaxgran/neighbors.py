@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
+from jaxgran.compiler import jit
 from jaxgran.pytrees import pytree_dataclass
 
 ListMode = Literal["skin", "always", "all_pairs"]
@@ -268,18 +269,18 @@ class PairListFns:
                 if cell_capacity is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
                     cell_capacity = 2 * cell_capacity
                 nbrs = _resize(nbrs, capacity, cell_capacity, self._shift(position))
-            candidates = _canonical(nbrs.idx, n)
+            candidates = _canonical_compiled(nbrs.idx, n)
             keep = self._within_reach(candidates, position, radius)
             needed = jnp.sum(keep).astype(jnp.int32)
             slots = max(int(np.ceil(int(needed) * self.pair_headroom)), room.pairs, 1)
-            idx = _compact(candidates, keep, n, slots)
+            idx = _compact_compiled(candidates, keep, n, slots)
         history = jnp.zeros(idx.shape[1], dtype)
         if previous is not None:
-            history = remap_history(previous.idx, previous.history, idx, n).astype(dtype)
+            history = _remap_compiled(previous.idx, previous.history, idx, n).astype(dtype)
         width = max(fan_in_width(most_ends(idx, n)), room.fan_in)
         if self.mode == "all_pairs":
             width = max(n - 1, room.fan_in, 1)
-        fan_in, _ = fan_in_table(idx, n, width)
+        fan_in, _ = _fan_in_compiled(idx, n, width)
         return PairList(idx=idx, history=history, reference_position=position,
                         overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
                         radius=radius, needed=needed, fan_in=fan_in, neighbors=nbrs)
@@ -415,6 +416,16 @@ def _compact(candidates, keep, num_particles: int, slots: int):
         pad = jnp.full((2, slots - idx.shape[1]), num_particles, idx.dtype)
         idx = jnp.concatenate([idx, pad], axis=1)
     return idx[:, :slots]
+
+
+# ``allocate`` runs on the host, outside ``jit``: these integer programs (sorts, gathers,
+# no arithmetic on floats, so the same bits) run compiled, one program per shape, instead
+# of op by op, where every op compiles on its own for each member's capacity (a cold
+# ensemble of 10 x 256 disks spent about 16 s of 26 s so).
+_canonical_compiled = jit(_canonical, static_argnums=(1,))
+_compact_compiled = jit(_compact, static_argnums=(2, 3))
+_remap_compiled = jit(remap_history, static_argnums=(3,))
+_fan_in_compiled = jit(fan_in_table, static_argnums=(1, 2))
 
 
 @functools.lru_cache(maxsize=None)
