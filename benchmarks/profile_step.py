@@ -43,7 +43,6 @@ from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import force_vectors, pair_contacts, sum_pair_ends  # noqa: E402
 from jaxgran.forces import wall_contacts  # noqa: E402
-from jaxgran.engine import stack_pair_lists  # noqa: E402
 from jaxgran.fusion_profile import fusion_times  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 
@@ -72,10 +71,9 @@ def main():
     packings = dense_packings(n, b)
     pair_fns, system, state = prepare_ensemble(model, params, packings, skin=args.skin)
     pair_fns = dataclasses.replace(pair_fns, pair_headroom=args.pair_headroom)
-    positions = list(state.position)
-    lists = [pair_fns.allocate(x, radius=None if args.one_cutoff else p.radius)
-             for x, p in zip(positions, packings)]
-    state = dataclasses.replace(state, pairs=stack_pair_lists(pair_fns, positions, lists))
+    radius = None if args.one_cutoff else [p.radius for p in packings]
+    state = dataclasses.replace(state, pairs=pair_fns.allocate_batch(state.position,
+                                                                     radius=radius))
     dt = time_step(packings[0])
     within = float(jnp.mean(state.pairs.needed)) / n
     print(f"{b} x {n} disks, skin {args.skin}, "

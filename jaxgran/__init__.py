@@ -47,7 +47,7 @@ _add_process_flag()  # before JAX starts a backend; see jaxgran/xla_flags.py
 # Public name -> the module that defines it, imported on first access.
 _EXPORTS = {
     **dict.fromkeys(["ContactModel", "ContactParams", "contact_params"], "jaxgran.contact"),
-    **dict.fromkeys(["relax", "simulate", "stack_pair_lists"], "jaxgran.engine"),
+    **dict.fromkeys(["relax", "simulate"], "jaxgran.engine"),
     **dict.fromkeys(["ForceResult", "compute_forces"], "jaxgran.forces"),
     **dict.fromkeys(["check_time_step", "critical_time_step", "initial_state",
                      "velocity_verlet", "verlet_step", "verlet_step_batch"],

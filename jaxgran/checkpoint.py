@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.pytrees import replace
-from jaxgran.engine import stack_pair_lists
 from jaxgran.errors import ConfigError
 from jaxgran.neighbors import Capacity, PairListFns, fan_in_table, fan_in_width, most_ends
 from jaxgran.protocol.drive import start_members
@@ -111,15 +110,10 @@ def _leaf_of(members, target) -> int:
 def _with_capacity(r, members, room: Capacity):
     """``members`` whose pair lists (both of them) have exactly the buffers ``room``."""
     size = members.phase.shape[0]
-    lists = []
-    positions = []
-    for s in (members.loop.state, members.base_state):
-        for k in range(size):
-            x = s.position[k]
-            positions.append(x)
-            lists.append(r.pair_fns.allocate(x, radius=s.pairs.radius[k], room=room,
-                                             history_dtype=s.pairs.history.dtype))
-    stacked = stack_pair_lists(r.pair_fns, positions, lists)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]),
+                                  members.loop.state, members.base_state)
+    stacked = r.pair_fns.allocate_batch(both.position, radius=both.pairs.radius, room=room,
+                                        history_dtype=both.pairs.history.dtype)
     if PairListFns.capacity(stacked) != room:
         raise ConfigError(f"cannot rebuild pair lists with the checkpoint's buffers {room} "
                           f"(got {PairListFns.capacity(stacked)})")

@@ -155,25 +155,11 @@ def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> Pair
     overflow that ``overflowed`` reported; histories carried over by pair key."""
     if state_in.position.ndim == 2:
         return pair_fns.grow(state_in.position, overflowed, previous=state_in.pairs)
-    size = state_in.position.shape[0]
-    members = [jax.tree_util.tree_map(lambda x, k=k: x[k], overflowed) for k in range(size)]
-    grown = [pair_fns.grow(state_in.position[k], members[k],
-                           previous=jax.tree_util.tree_map(lambda x, k=k: x[k], state_in.pairs))
-             for k in range(size)]
-    return stack_pair_lists(pair_fns, [state_in.position[k] for k in range(size)], grown)
-
-
-def stack_pair_lists(pair_fns: PairListFns, positions, lists) -> PairList:
-    """Reallocate ``lists`` to one common capacity and stack them for ``vmap``."""
-    room = Capacity()
-    for p in lists:
-        room = room.union(PairListFns.capacity(p))
-    same = [pair_fns.allocate(x, previous=p, room=room, history_dtype=p.history.dtype)
-            for x, p in zip(positions, lists)]
-    caps = {PairListFns.capacity(p) for p in same}
-    if len(caps) != 1:  # a member grew past the others while reallocating: once more
-        return stack_pair_lists(pair_fns, positions, same)
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *same)
+    if overflowed.neighbors is None:
+        raise RuntimeError("the all-pairs list cannot overflow")
+    return pair_fns.allocate_batch(state_in.position, previous=state_in.pairs,
+                                   room=pair_fns.grown(overflowed),
+                                   history_dtype=state_in.pairs.history.dtype)
 
 
 @functools.lru_cache(maxsize=None)

@@ -9,12 +9,14 @@ by the mass-independent gamma, identical for the seed's unit masses).
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran.pytrees import replace as _replace
 from jaxgran.contact import ContactModel, ContactParams
 from jaxgran.forces import ForceResult, compute_forces
@@ -61,6 +63,20 @@ def initial_state(model: ContactModel, system: System, position, pairs: PairList
         state = _replace(state, angular_velocity=jnp.zeros(n, position.dtype))
     result = evaluate(model, system, state, pairs, 0.0)
     return _replace(state, force=result.force, torque=result.torque)
+
+
+def initial_state_batch(model: ContactModel, system: System, position, pairs: PairList,
+                        velocity=None, angular_velocity=None, wall_history=None) -> State:
+    """:func:`initial_state` for a stacked batch (every argument has a leading member
+    axis), as one compiled program (op by op, the first member of a cold ensemble spent
+    about 2.6 s of a 6 s ``prepare_ensemble`` compiling each op)."""
+    return _initial_state_compiled(model)(system, position, pairs, velocity,
+                                          angular_velocity, wall_history)
+
+
+@functools.lru_cache(maxsize=None)
+def _initial_state_compiled(model: ContactModel):
+    return jit(jax.vmap(functools.partial(initial_state, model)))
 
 
 def velocity_verlet(model: ContactModel, pair_fns: PairListFns, dt, *,

@@ -236,54 +236,100 @@ class PairListFns:
         Returns:
           A new :class:`PairList` that has not overflowed.
         """
-        position = jnp.asarray(position)
-        n = position.shape[0]
+        (one,) = self._allocate_members([position], [radius], [previous], room, history_dtype)
+        return one
+
+    def allocate_batch(self, positions, *, radius=None, previous=None,
+                       room: Capacity = Capacity(), history_dtype=None) -> PairList:
+        """:meth:`allocate` for B configurations at one capacity, stacked for ``vmap``.
+
+        Every member's buffers are sized first and each member is then allocated once at
+        the largest of them, so every allocation program compiles for one shape. Member k
+        equals ``allocate(positions[k], ..., room=capacity(result))``.
+
+        Args:
+          positions: (B, N, 2) positions, or a sequence of B (N, 2) arrays.
+          radius: (B, N) radii (default: those of ``previous``, else ``max_diameter / 2``).
+          previous: stacked lists (leading axis B) or a sequence of B lists whose histories
+            are carried over by pair key.
+          room, history_dtype: as for :meth:`allocate`.
+        """
+        size = len(positions)
+        if previous is None:
+            previous = [None] * size
+        elif isinstance(previous, PairList):
+            previous = [jax.tree_util.tree_map(lambda a, k=k: a[k], previous)
+                        for k in range(size)]
+        radii = [None] * size if radius is None else [radius[k] for k in range(size)]
+        lists = self._allocate_members([positions[k] for k in range(size)], radii,
+                                       list(previous), room, history_dtype)
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+
+    def _allocate_members(self, positions, radii, previous, room, history_dtype):
+        positions = [jnp.asarray(x) for x in positions]
+        n = positions[0].shape[0]
         if n * (n + 1) >= np.iinfo(np.int32).max and not jax.config.jax_enable_x64:
             raise ValueError(f"N={n} disks need 64-bit pair keys: enable jax_enable_x64")
-        dtype = history_dtype or position.dtype
-        if radius is None:
-            radius = (previous.radius if previous is not None
-                      else jnp.full(n, 0.5 * self.max_diameter, position.dtype))
-        radius = jnp.asarray(radius, position.dtype)
+        radii = [jnp.asarray(r if r is not None else p.radius if p is not None
+                             else jnp.full(n, 0.5 * self.max_diameter, x.dtype), x.dtype)
+                 for x, r, p in zip(positions, radii, previous)]
         if self.mode == "all_pairs":
             i, j = np.triu_indices(n, k=1)
             idx = np.stack([i, j]).astype(np.int32)
             if idx.shape[1] < room.pairs:
                 pad = np.full((2, room.pairs - idx.shape[1]), n, np.int32)
                 idx = np.concatenate([idx, pad], axis=1)
-            idx = jnp.asarray(idx)
-            needed = jnp.asarray(n * (n - 1) // 2, jnp.int32)
-            nbrs = None
-        else:
-            nbrs = _shared_cell_list(self._jax_md_fns().allocate(self._shift(position)),
-                                     self.box, self.capacity_multiplier)
-            capacity = max(nbrs.max_occupancy, room.candidates)
-            cell_capacity = nbrs.cell_list_capacity
-            if cell_capacity is not None:
-                cell_capacity = max(cell_capacity, room.cells)
-            while (nbrs.did_buffer_overflow or capacity != nbrs.max_occupancy
-                   or cell_capacity != nbrs.cell_list_capacity):
-                code = int(nbrs.error.code)
-                if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
-                    capacity = 2 * capacity
-                if cell_capacity is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
-                    cell_capacity = 2 * cell_capacity
-                nbrs = _resize(nbrs, capacity, cell_capacity, self._shift(position))
-            candidates = _canonical_compiled(nbrs.idx, n)
-            keep = self._within_reach(candidates, position, radius)
-            needed = jnp.sum(keep).astype(jnp.int32)
-            slots = max(int(np.ceil(int(needed) * self.pair_headroom)), room.pairs, 1)
-            idx = _compact_compiled(candidates, keep, n, slots)
-        history = jnp.zeros(idx.shape[1], dtype)
-        if previous is not None:
-            history = _remap_compiled(previous.idx, previous.history, idx, n).astype(dtype)
-        width = max(fan_in_width(most_ends(idx, n)), room.fan_in)
-        if self.mode == "all_pairs":
+            idxs = [jnp.asarray(idx)] * len(positions)
+            needed = [jnp.asarray(n * (n - 1) // 2, jnp.int32)] * len(positions)
+            lists = [None] * len(positions)
             width = max(n - 1, room.fan_in, 1)
-        fan_in, _ = _fan_in_compiled(idx, n, width)
-        return PairList(idx=idx, history=history, reference_position=position,
-                        overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
-                        radius=radius, needed=needed, fan_in=fan_in, neighbors=nbrs)
+        else:
+            lists = self._jax_md_lists(positions, room)
+            candidates = [_canonical_compiled(nbrs.idx, n) for nbrs in lists]
+            kept = [_within_reach_compiled(c, x, r, self.skin)
+                    for c, x, r in zip(candidates, positions, radii)]
+            needed = [count for _, count in kept]
+            slots = max([room.pairs, 1] + [int(np.ceil(int(count) * self.pair_headroom))
+                                           for count in needed])
+            idxs = [_compact_compiled(c, keep, n, slots)
+                    for c, (keep, _) in zip(candidates, kept)]
+            width = max(fan_in_width(most_ends(jnp.stack(idxs), n)), room.fan_in)
+        out = []
+        for x, r, p, idx, count, nbrs in zip(positions, radii, previous, idxs, needed, lists):
+            dtype = history_dtype or x.dtype
+            history = jnp.zeros(idx.shape[1], dtype)
+            if p is not None:
+                history = _remap_compiled(p.idx, p.history, idx, n).astype(dtype)
+            fan_in, _ = _fan_in_compiled(idx, n, width)
+            out.append(PairList(idx=idx, history=history, reference_position=x,
+                                overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
+                                radius=r, needed=count, fan_in=fan_in, neighbors=nbrs))
+        return out
+
+    def _jax_md_lists(self, positions, room: Capacity) -> list:
+        """jax-md lists of ``positions``, all with one buffer size that none overflows."""
+        fns = self._jax_md_fns()
+        lists = [_shared_cell_list(fns.allocate(self._shift(x)), self.box,
+                                   self.capacity_multiplier) for x in positions]
+        capacity = max([room.candidates] + [nbrs.max_occupancy for nbrs in lists])
+        cells = None
+        if lists[0].cell_list_capacity is not None:
+            cells = max([room.cells] + [nbrs.cell_list_capacity for nbrs in lists])
+        while True:
+            lists = [nbrs if (not nbrs.did_buffer_overflow and nbrs.max_occupancy == capacity
+                              and nbrs.cell_list_capacity == cells)
+                     else _resize(nbrs, capacity, cells, self._shift(x))
+                     for nbrs, x in zip(lists, positions)]
+            code = 0
+            for nbrs in lists:
+                if nbrs.did_buffer_overflow:
+                    code |= int(nbrs.error.code)
+            if not code:
+                return lists
+            if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
+                capacity = 2 * capacity
+            if cells is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
+                cells = 2 * cells
 
     @staticmethod
     def capacity(pairs: PairList) -> Capacity:
@@ -340,16 +386,6 @@ class PairListFns:
         return self.allocate(position, previous=previous, room=self.grown(overflowed),
                              history_dtype=previous.history.dtype)
 
-    def _within_reach(self, candidates, position, radius):
-        """Mask of the candidate slots whose centres lie within ``R_i + R_j + skin``."""
-        n = position.shape[0]
-        valid = candidates[0] < n
-        i = jnp.where(valid, candidates[0], 0)
-        j = jnp.where(valid, candidates[1], 0)
-        r = position[i] - position[j]
-        reach = radius[i] + radius[j] + self.skin
-        return valid & (jnp.sum(r * r, axis=-1) < reach * reach)
-
     def _shift(self, position):
         return position + jnp.asarray(self.offset, position.dtype)
 
@@ -369,8 +405,7 @@ class PairListFns:
         n = position.shape[0]
         nbrs = pairs.neighbors.update(self._shift(position))
         candidates = _canonical(nbrs.idx, n)
-        keep = self._within_reach(candidates, position, pairs.radius)
-        count = jnp.sum(keep).astype(jnp.int32)
+        keep, count = within_reach(candidates, position, pairs.radius, self.skin)
         idx = _compact(candidates, keep, n, pairs.capacity)
         history = (remap_history(pairs.idx, pairs.history, idx, n) if friction
                    else pairs.history)
@@ -407,6 +442,19 @@ class PairListFns:
         )
 
 
+def within_reach(candidates, position, radius, skin):
+    """Mask of the candidate slots whose centres lie within ``R_i + R_j + skin``, and
+    how many."""
+    n = position.shape[0]
+    valid = candidates[0] < n
+    i = jnp.where(valid, candidates[0], 0)
+    j = jnp.where(valid, candidates[1], 0)
+    r = position[i] - position[j]
+    reach = radius[i] + radius[j] + skin
+    keep = valid & (jnp.sum(r * r, axis=-1) < reach * reach)
+    return keep, jnp.sum(keep).astype(jnp.int32)
+
+
 def _compact(candidates, keep, num_particles: int, slots: int):
     """The candidates marked ``keep``, in key order, in ``slots`` slots (empties hold N);
     those past ``slots`` are cut (the caller flags the overflow)."""
@@ -418,12 +466,14 @@ def _compact(candidates, keep, num_particles: int, slots: int):
     return idx[:, :slots]
 
 
-# ``allocate`` runs on the host, outside ``jit``: these integer programs (sorts, gathers,
-# no arithmetic on floats, so the same bits) run compiled, one program per shape, instead
-# of op by op, where every op compiles on its own for each member's capacity (a cold
-# ensemble of 10 x 256 disks spent about 16 s of 26 s so).
+# ``allocate`` runs on the host, outside ``jit``: these programs (sorts, gathers, and the
+# reach test that the rebuild inside ``jit`` also compiles) run compiled, one program per
+# shape, instead of op by op, where every op compiles on its own for each shape (a cold
+# ensemble of 10 x 256 disks spent about 16 s of 26 s so). ``allocate_batch`` sizes the
+# members first, so that each program sees one shape.
 _canonical_compiled = jit(_canonical, static_argnums=(1,))
 _compact_compiled = jit(_compact, static_argnums=(2, 3))
+_within_reach_compiled = jit(within_reach)
 _remap_compiled = jit(remap_history, static_argnums=(3,))
 _fan_in_compiled = jit(fan_in_table, static_argnums=(1, 2))
 

@@ -539,7 +539,6 @@ TRAIN = _small_run(packing={"n": 24, "phi": 0.70}, protocol={"p_max": 5.0,
 def trained():
     """One cycle of 2 x 24 disks on a list with no head-room and on an ample one."""
     from jaxgran.build import build
-    from jaxgran.engine import stack_pair_lists
     from jaxgran.protocol.cycle import run_cycles
 
     r = build(TRAIN)
@@ -547,10 +546,8 @@ def trained():
     for name, multiplier in (("tight", 1.0), ("ample", 3.0)):
         fns = dataclasses.replace(r.pair_fns, capacity_multiplier=multiplier,
                                   pair_headroom=multiplier)
-        x = list(r.state.position)
-        lists = [fns.allocate(p, radius=radius) for p, radius in
-                 zip(x, r.system.particles.radius)]
-        state = dataclasses.replace(r.state, pairs=stack_pair_lists(fns, x, lists))
+        pairs = fns.allocate_batch(r.state.position, radius=r.system.particles.radius)
+        state = dataclasses.replace(r.state, pairs=pairs)
         system, final, rows = run_cycles(r.model, fns, r.relaxation, TRAIN.protocol,
                                          r.system, state, overlap=TRAIN.relax.overlap)
         runs[name] = (fns, state, final, rows)

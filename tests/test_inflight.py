@@ -117,12 +117,10 @@ def _setup(seeds, n=40, phi=0.76, capacity_multiplier=1.5, method="fire"):
     if capacity_multiplier != 1.5:
         import dataclasses
 
-        from jaxgran.engine import stack_pair_lists
         pair_fns = dataclasses.replace(pair_fns, capacity_multiplier=capacity_multiplier,
                                        pair_headroom=capacity_multiplier)
-        lists = [pair_fns.allocate(jnp.asarray(p.position), radius=p.radius)
-                 for p in packings]
-        pairs = stack_pair_lists(pair_fns, [jnp.asarray(p.position) for p in packings], lists)
+        pairs = pair_fns.allocate_batch([jnp.asarray(p.position) for p in packings],
+                                        radius=[p.radius for p in packings])
         state = dataclasses.replace(state, pairs=pairs)
     bound = jg.critical_time_step(model, params, packings[0].particles(), 0.01)
     tol = jg.Tolerance(force_tolerance=1e-6, kinetic_tolerance=1e-12, absolute_force=1e-5,

@@ -141,8 +141,8 @@ def test_overflow_inside_relaxation_is_redone(packing):
 def test_vmap_over_three_configurations_matches_python_loop():
     scenes = [make_scene(60, phi=0.87, seed=s) for s in range(3)]
     model, pair_fns = scenes[0][0], scenes[0][1]
-    pairs = jg.stack_pair_lists(pair_fns, [s[3].position for s in scenes],
-                                [s[3].pairs for s in scenes])
+    pairs = pair_fns.allocate_batch([s[3].position for s in scenes],
+                                    previous=[s[3].pairs for s in scenes])
     states = [jg.State(**{**s[3].__dict__, "pairs": jax.tree_util.tree_map(
         lambda x, k=k: x[k], pairs)}) for k, s in enumerate(scenes)]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
@@ -190,3 +190,32 @@ def test_slot_sum_is_close_to_the_exact_sum():
         exact = [math.fsum(terms[:, k]) for k in range(3)]
         np.testing.assert_allclose(got, exact, rtol=0, atol=1e-13 * np.abs(terms).sum(0).max())
     assert float(slot_sum(jnp.zeros((0,)))) == 0.0
+
+
+def test_allocate_batch_gives_each_member_its_own_allocation_at_the_common_capacity():
+    """Members of different densities need different buffers; the batch allocates each
+    once at the largest, and member k is what ``allocate`` alone gives at that capacity
+    (the same pairs in the same slots, histories carried over by key, fan-in table)."""
+    radius = jg.bidisperse_radii(N)
+    fns = jg.pair_list_fns(np.array([12.0, 12.0]), radius, skin=0.3)
+    rng = np.random.default_rng(3)
+    positions = [jnp.asarray(rng.uniform(0.5, side, (N, 2)))
+                 for side in (11.5, 9.0, 7.0)]  # sparse to dense
+    previous = []
+    for x in positions:
+        p = fns.allocate(x, radius=radius)
+        history = jnp.where(p.idx[0] < N, jnp.arange(p.capacity, dtype=x.dtype) + 1.0, 0.0)
+        previous.append(jg.PairList(**{**p.__dict__, "history": history}))
+    own = {jg.PairListFns.capacity(p) for p in previous}
+    assert len(own) == 3  # the members alone would not stack
+    batch = fns.allocate_batch(positions, radius=[radius] * 3, previous=previous)
+    room = jg.PairListFns.capacity(batch)
+    assert room.pairs == max(c.pairs for c in own)
+    for k, (x, p) in enumerate(zip(positions, previous)):
+        alone = fns.allocate(x, radius=radius, previous=p, room=room)
+        assert jg.PairListFns.capacity(alone) == room
+        for name in ("idx", "history", "fan_in", "needed", "radius"):
+            np.testing.assert_array_equal(np.asarray(getattr(batch, name))[k],
+                                          np.asarray(getattr(alone, name)), err_msg=name)
+        kept = np.asarray(batch.history)[k] != 0
+        assert kept.sum() == int(np.sum(np.asarray(p.idx[0]) < N))  # every pair kept its history

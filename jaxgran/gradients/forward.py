@@ -234,11 +234,7 @@ def doubled_room(pair_fns, state):
     if state.position.ndim == 2:
         pairs = pair_fns.allocate(state.position, previous=state.pairs, room=room)
     else:
-        from jaxgran.engine import stack_pair_lists
-
-        members = [member(state.pairs, k) for k in range(state.position.shape[0])]
-        pairs = stack_pair_lists(pair_fns, list(state.position), [
-            pair_fns.allocate(x, previous=p, room=room) for x, p in zip(state.position, members)])
+        pairs = pair_fns.allocate_batch(state.position, previous=state.pairs, room=room)
     return replace(state, pairs=pairs)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from jaxgran.compiler import jit
 from jaxgran import status as st
 from jaxgran.pytrees import replace
-from jaxgran.engine import stack_pair_lists, with_room
+from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.protocol.inflight import IDLE, Member, init_member, run_chunk
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
@@ -114,15 +114,9 @@ def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -
     room = pair_fns.grown(overflowed.loop.state.pairs, overflowed.base_state.pairs)
     size = members.phase.shape[0]
     states = [members.loop.state, members.base_state]
-    positions, grown = [], []
-    for s in states:
-        for k in range(size):
-            x = s.position[k]
-            previous = jax.tree_util.tree_map(lambda a, k=k: a[k], s.pairs)
-            positions.append(x)
-            grown.append(pair_fns.allocate(x, previous=previous, room=room,
-                                           history_dtype=previous.history.dtype))
-    stacked = stack_pair_lists(pair_fns, positions, grown)
+    both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), *states)
+    stacked = pair_fns.allocate_batch(both.position, previous=both.pairs, room=room,
+                                      history_dtype=both.pairs.history.dtype)
     loop_pairs = jax.tree_util.tree_map(lambda a: a[:size], stacked)
     base_pairs = jax.tree_util.tree_map(lambda a: a[size:], stacked)
     n = members.loop.state.position.shape[1]

@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.pytrees import replace
-from jaxgran.engine import stack_pair_lists
-from jaxgran.integrate import initial_state
+from jaxgran.integrate import initial_state_batch
 from jaxgran.neighbors import PairList
 from jaxgran.packing import Packing, pair_list_fns
 from jaxgran.state import Dissipation, System
@@ -53,16 +52,12 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
     dtype = dtype or per_member[0].k_n.dtype
     first = packings[0]
     pair_fns = pair_list_fns(first.hi - first.lo, first.radius, lo=first.lo, skin=skin)
-    systems, positions, lists = [], [], []
-    for p, own in zip(packings, per_member):
-        systems.append(System(own, p.particles(dtype), p.walls(dtype)))
-        x = jnp.asarray(p.position, dtype)
-        positions.append(x)
-        lists.append(pair_fns.allocate(x, radius=p.radius))
-    lists = stack_pair_lists(pair_fns, positions, lists)
-    states = [initial_state(model, s, x, jax.tree_util.tree_map(lambda a, k=k: a[k], lists))
-              for k, (s, x) in enumerate(zip(systems, positions))]
-    return pair_fns, stack(systems), stack(states)
+    systems = [System(own, p.particles(dtype), p.walls(dtype))
+               for p, own in zip(packings, per_member)]
+    positions = [jnp.asarray(p.position, dtype) for p in packings]
+    lists = pair_fns.allocate_batch(positions, radius=[p.radius for p in packings])
+    system = stack(systems)
+    return pair_fns, system, initial_state_batch(model, system, jnp.stack(positions), lists)
 
 
 def state_arrays(system, state) -> dict:
@@ -86,36 +81,27 @@ def restore_state(model, pair_fns, system, state, saved: dict):
     by pair key, so the restored ensemble continues as the saved one would have.
     """
     dtype = state.position.dtype
-    size = state.position.shape[0]
     if saved["position"].shape != tuple(state.position.shape):
         raise ValueError(f"saved positions of shape {saved['position'].shape}, "
                           f"the configuration gives {tuple(state.position.shape)}")
     walls = replace(system.walls, lo=jnp.asarray(saved["wall_lo"], dtype),
                     hi=jnp.asarray(saved["wall_hi"], dtype))
     system = replace(system, walls=walls)
-    systems = [jax.tree_util.tree_map(lambda a, k=k: a[k], system) for k in range(size)]
-    states = []
-    lists = []
-    for k in range(size):
-        x = jnp.asarray(saved["position"][k], dtype)
-        radius = system.particles.radius[k]
-        old = PairList(idx=jnp.asarray(saved["pair_idx"][k]),
-                       history=jnp.asarray(saved["pair_history"][k], dtype),
-                       reference_position=x, overflow=jnp.zeros((), bool),
-                       rebuilds=jnp.zeros((), jnp.int32), radius=radius,
-                       needed=jnp.zeros((), jnp.int32),
-                       fan_in=jnp.zeros((x.shape[0], 0), jnp.int32))
-        lists.append(pair_fns.allocate(x, previous=old))
-    lists = stack_pair_lists(pair_fns, [jnp.asarray(x, dtype) for x in saved["position"]],
-                             lists)
-    for k in range(size):
-        s = initial_state(model, systems[k], jnp.asarray(saved["position"][k], dtype),
-                          jax.tree_util.tree_map(lambda a, k=k: a[k], lists),
-                          velocity=saved["velocity"][k],
-                          angular_velocity=saved["angular_velocity"][k],
-                          wall_history=saved["wall_history"][k])
-        dissipation = Dissipation(slip=jnp.asarray(saved["slip"][k], dtype),
-                                  contact_damping=jnp.asarray(saved["contact_damping"][k], dtype),
-                                  global_damping=jnp.asarray(saved["global_damping"][k], dtype))
-        states.append(replace(s, dissipation=dissipation))
-    return system, stack(states)
+    positions = [jnp.asarray(x, dtype) for x in saved["position"]]
+    old = [PairList(idx=jnp.asarray(saved["pair_idx"][k]),
+                    history=jnp.asarray(saved["pair_history"][k], dtype),
+                    reference_position=x, overflow=jnp.zeros((), bool),
+                    rebuilds=jnp.zeros((), jnp.int32), radius=system.particles.radius[k],
+                    needed=jnp.zeros((), jnp.int32),
+                    fan_in=jnp.zeros((x.shape[0], 0), jnp.int32))
+           for k, x in enumerate(positions)]
+    lists = pair_fns.allocate_batch(positions, previous=old)
+    restored = initial_state_batch(
+        model, system, jnp.stack(positions), lists,
+        velocity=jnp.asarray(saved["velocity"], dtype),
+        angular_velocity=jnp.asarray(saved["angular_velocity"], dtype),
+        wall_history=jnp.asarray(saved["wall_history"], dtype))
+    dissipation = Dissipation(slip=jnp.asarray(saved["slip"], dtype),
+                              contact_damping=jnp.asarray(saved["contact_damping"], dtype),
+                              global_damping=jnp.asarray(saved["global_damping"], dtype))
+    return system, replace(restored, dissipation=dissipation)
