@@ -204,7 +204,23 @@ def running_batch(protocol, params, members: Member):
 
 def _take(tree, keep):
     """Rows ``keep`` of every leaf; the tree itself for ``keep`` None (the whole batch)."""
-    return tree if keep is None else jax.tree_util.tree_map(lambda a: a[keep], tree)
+    return tree if keep is None else _take_compiled(tree, jnp.asarray(keep))
+
+
+# Gathers and scatters of whole member trees, compiled once per batch size instead of op
+# by op (about 1 700 eager ops a chunk, 14 s of a cold 10 x 256 cycle 1); no arithmetic,
+# so the same bits.
+@jit
+def _take_compiled(tree, keep):
+    return jax.tree_util.tree_map(lambda a: a[keep], tree)
+
+
+@jit
+def _put_compiled(members, keep, sub):
+    merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
+    out = jnp.ones(members.phase.shape[0], bool).at[keep].set(False)
+    return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
+                   turn_count=jnp.where(out, 0, merged.turn_count))
 
 
 def _put(members: Member, keep, sub: Member) -> Member:
@@ -212,11 +228,7 @@ def _put(members: Member, keep, sub: Member) -> Member:
     recorded nothing in this chunk); ``sub`` itself for ``keep`` None."""
     if keep is None:
         return sub
-    merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
-    out = np.ones(members.phase.shape[0], bool)
-    out[keep] = False
-    return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
-                   turn_count=jnp.where(out, 0, merged.turn_count))
+    return _put_compiled(members, jnp.asarray(keep), sub)
 
 
 def _raise_errors(protocol, params, members: Member, relax_config):
