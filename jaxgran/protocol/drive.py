@@ -23,6 +23,7 @@ from jaxgran import status as st
 from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
+from jaxgran.protocol.ahead import ChunkPrograms, chunk_programs
 from jaxgran.protocol.inflight import IDLE, Member, init_member, run_chunk
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
@@ -159,7 +160,17 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
       Exception: a protocol's own error (``protocol.error``).
     """
     fn = _compiled_chunk(model, pair_fns, relax_config, protocol)
-    steps = jnp.asarray(chunk_iterations, jnp.int32)
+    if not _spread(members):
+        fn = chunk_programs(fn)
+    try:
+        return _drive(fn, protocol, pair_fns, relax_config, params, members,
+                      jnp.asarray(chunk_iterations, jnp.int32), on_chunk)
+    finally:
+        if isinstance(fn, ChunkPrograms):
+            fn.cancel_pending()
+
+
+def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chunk):
     radius = np.asarray(members.system.particles.radius)
     while True:
         keep = running_batch(protocol, params, members)
@@ -189,8 +200,7 @@ def running_batch(protocol, params, members: Member):
     is every member, or when the members are spread over several devices."""
     phase = np.asarray(members.phase)
     size = phase.shape[0]
-    sharding = getattr(members.phase, "sharding", None)
-    if sharding is not None and len(sharding.device_set) > 1:
+    if _spread(members):
         return None
     wakes = np.asarray(jax.vmap(protocol.active)(params, members.pstate))
     going = (phase != IDLE) | (wakes & (np.asarray(members.error) == NO_ERROR))
@@ -200,6 +210,12 @@ def running_batch(protocol, params, members: Member):
         return None
     done = np.flatnonzero(~going)
     return np.sort(np.concatenate([np.flatnonzero(going), done[:width - count]]))
+
+
+def _spread(members: Member) -> bool:
+    """Whether the members lie on several devices (their batch is kept whole)."""
+    sharding = getattr(members.phase, "sharding", None)
+    return sharding is not None and len(sharding.device_set) > 1
 
 
 def _take(tree, keep):

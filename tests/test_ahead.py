@@ -1,0 +1,47 @@
+"""Compiling the in-flight chunk ahead for the batch sizes a run shrinks to."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgran.compiler import jit
+from jaxgran.protocol.ahead import ChunkPrograms, batch_sizes
+
+
+def test_batch_sizes_are_the_powers_of_two_below_the_ensemble():
+    assert batch_sizes(10) == [8, 4, 2, 1]
+    assert batch_sizes(8) == [4, 2, 1]
+    assert batch_sizes(2) == [1]
+    assert batch_sizes(1) == []
+
+
+def _chunk(params, members, steps):
+    """A stand-in chunk: some arithmetic per member, a leading member axis in and out."""
+    x = members["x"]
+    for _ in range(3):
+        x = jnp.sin(x) * params["k"][:, None] + steps
+    return {"x": x, "n": members["n"] + 1}
+
+
+def test_a_smaller_batch_runs_the_program_compiled_ahead_with_the_same_bits():
+    fn = jit(_chunk)
+    programs = ChunkPrograms(fn)
+    rng = np.random.default_rng(0)
+    params = {"k": jnp.asarray(rng.uniform(0.5, 1.5, 4))}
+    members = {"x": jnp.asarray(rng.normal(size=(4, 7))), "n": jnp.zeros(4, jnp.int32)}
+    steps = jnp.asarray(3, jnp.int32)
+    full = programs(params, members, steps)  # schedules sizes 2 and 1
+    assert programs.ahead_calls == 0
+    np.testing.assert_array_equal(np.asarray(full["x"]), np.asarray(fn(params, members, steps)["x"]))
+    for k in (2, 1):
+        sub_params = {"k": params["k"][:k]}
+        sub = {"x": members["x"][:k], "n": members["n"][:k]}
+        got = programs(sub_params, sub, steps)
+        np.testing.assert_array_equal(np.asarray(got["x"]),
+                                      np.asarray(fn(sub_params, sub, steps)["x"]))
+        np.testing.assert_array_equal(np.asarray(got["n"]), np.ones(k))
+    assert programs.ahead_calls == 2
+    # another shape (a regrown buffer) is not one compiled ahead: the jit path runs it
+    wider = {"x": jnp.zeros((2, 9)), "n": jnp.zeros(2, jnp.int32)}
+    programs({"k": params["k"][:2]}, wider, steps)
+    assert programs.ahead_calls == 2
+    programs.cancel_pending()
