@@ -12,7 +12,8 @@ import numpy as np
 
 from jaxgran.pytrees import replace
 from jaxgran.errors import ConfigError
-from jaxgran.neighbors import Capacity, PairListFns, fan_in_table, fan_in_width, most_ends
+from jaxgran.neighbors import Capacity, PairListFns
+from jaxgran.pair_ops import fan_in_table, fan_in_width, most_ends
 from jaxgran.protocol.drive import start_members
 
 

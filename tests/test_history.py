@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran.neighbors import remap_history
+from jaxgran.pair_ops import remap_history
 
 
 def _pair(dtype, overlap=0.01):

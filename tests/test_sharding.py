@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran.neighbors import remap_history
+from jaxgran.pair_ops import remap_history
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
 

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 
 from jaxgran.pytrees import pytree_dataclass
 from jaxgran.gradients.held import sliding_sets, step_forces
-from jaxgran.neighbors import remap_history
+from jaxgran.pair_ops import remap_history
 from jaxgran.stress import observed_pressure, observed_stress, pressure
 from jaxgran.walls import Walls
 

@@ -138,7 +138,7 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
     batch: each chunk runs on the members still going, padded with finished ones to the
     next power of two (at most the ensemble's size), so a long run does not pay full-batch
     force evaluations for its slowest member's tail and compiles at most a few batch
-    sizes. Which members run is a function of the members alone, so a run resumed from a
+    sizes (the smaller ones ahead, in a background thread: :mod:`jaxgran.protocol.ahead`). Which members run is a function of the members alone, so a run resumed from a
     checkpoint (always of every member) takes the same batches. An ensemble spread over
     several devices keeps its batch whole.
 
