@@ -5,8 +5,8 @@ going, padded to a power of two, so an ensemble of 10 runs batches of 10, 8, 4, 
 member as its members finish, and each size is its own program. Compiled on demand, each
 costs the run a pause of 4-5 s at 10 x 256 disks (docs/performance.md, section 2b),
 about a quarter of a cold cycle 1. :class:`ChunkPrograms` compiles the smaller sizes in
-one background thread while the chunks run: a chunk's iterations keep XLA:CPU on about
-one core, so the compilation mostly takes the other. A chunk then uses the program
+one background thread while the chunks run, on whatever share of the cores the chunks
+leave (measured: docs/performance.md, section 2b). A chunk then uses the program
 compiled for its arguments' shapes if there is one (waiting for it if it is still being
 compiled), and otherwise calls the ``jit`` function as before. The program is the same
 lowering with the same compiler options, so the bits are the same either way.
