@@ -11,6 +11,10 @@ torques, histories, tallies, convergence sums) and one that returns every diagno
 evaluation of every member) and per particle-iteration, compilation excluded.
 
     python benchmarks/chunk_cost.py [--members 10] [--n 256] [--iterations 3000]
+        [--mu-wall 0.0] [--no-wall-list]
+
+``--mu-wall 0.1`` gives the damped regime's friction walls; ``--no-wall-list`` evaluates
+every disk against every wall (the kernel before the disk–wall list, same forces).
 
 Reduced units: length = small-disk diameter, mass = disk mass.
 """
@@ -18,6 +22,7 @@ Reduced units: length = small-disk diameter, mass = disk mass.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -36,11 +41,11 @@ from jaxgran.protocol.inflight import run_chunk  # noqa: E402
 from jaxgran.relax import method  # noqa: E402
 
 
-def configuration(members: int, n: int) -> jg.Config:
+def configuration(members: int, n: int, mu_wall: float = 0.0) -> jg.Config:
     return jg.Config.from_dict({
         "run": {"name": "chunk_cost", "members": members, "seed": 0},
         "packing": {"n": n, "phi": 0.78},
-        "contact": {"gamma_n": 50.0, "gamma_t": 25.0, "mu": 0.1, "mu_wall": 0.0,
+        "contact": {"gamma_n": 50.0, "gamma_t": 25.0, "mu": 0.1, "mu_wall": mu_wall,
                     "reset_ratio": 1.0},
         "protocol": {"p_max": 2.0, "strain_step": 2e-4, "n_cycles": 1},
         "output": {"figures": False, "snapshots": False},
@@ -56,8 +61,14 @@ def _best(fn, repeats: int) -> float:
     return min(times)
 
 
-def measure(members: int, n: int, iterations: int, repeats: int) -> dict:
-    run = build(configuration(members, n))
+def measure(members: int, n: int, iterations: int, repeats: int, mu_wall: float = 0.0,
+            wall_list: bool = True) -> dict:
+    run = build(configuration(members, n, mu_wall))
+    if not wall_list:
+        pair_fns = dataclasses.replace(run.pair_fns, wall_list=False)
+        run = dataclasses.replace(run, pair_fns=pair_fns, state=dataclasses.replace(
+            run.state, pairs=pair_fns.allocate_batch(run.state.position,
+                                                     radius=run.state.pairs.radius)))
     m0 = start_members(run.model, run.relaxation, run.protocol, run.protocol_params,
                        run.system, run.state, 0)
     chunk = jit(lambda p, m, k: run_chunk(run.model, run.pair_fns,
@@ -75,7 +86,8 @@ def measure(members: int, n: int, iterations: int, repeats: int) -> dict:
         def one(sy, s):
             f = compute_forces(run.model, sy.params, sy.particles, sy.walls, s.position,
                                s.velocity, s.angular_velocity, s.pairs.idx, s.pairs.history,
-                               s.wall_history, 0.01)
+                               s.wall_history, 0.01, fan_in=s.pairs.fan_in,
+                               wall_slots=s.pairs.wall_list.slots)
             if lean:
                 return (f.force, f.torque, f.pair_history, f.wall_history, f.slip_energy,
                         f.damping_power, f.mean_contact_force, f.num_contacts,
@@ -95,7 +107,8 @@ def measure(members: int, n: int, iterations: int, repeats: int) -> dict:
                 chunk_s=wall, per_iteration_ms=1e3 * per_iteration,
                 per_particle_iteration_ns=1e9 * per_iteration / (members * n),
                 forces_lean_ms=1e3 * timings["lean"], forces_full_ms=1e3 * timings["full"],
-                slots_per_disk=state.pairs.idx.shape[-1] / n)
+                slots_per_disk=state.pairs.idx.shape[-1] / n,
+                wall_slots=int(state.pairs.wall_list.capacity))
 
 
 def main(argv=None) -> int:
@@ -104,9 +117,15 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=256)
     parser.add_argument("--iterations", type=int, default=3000)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--mu-wall", type=float, default=0.0)
+    parser.add_argument("--no-wall-list", action="store_true",
+                        help="every disk against every wall (no disk-wall list)")
     args = parser.parse_args(argv)
-    r = measure(args.members, args.n, args.iterations, args.repeats)
-    print(f"{r['members']} x {r['n']} disks, {r['slots_per_disk']:.2f} pair slots per disk, "
+    r = measure(args.members, args.n, args.iterations, args.repeats, args.mu_wall,
+                not args.no_wall_list)
+    print(f"{r['members']} x {r['n']} disks, mu_wall {args.mu_wall}, "
+          f"{r['slots_per_disk']:.2f} pair slots per disk, "
+          f"{r['wall_slots'] or 'no'} disk-wall slots (of {4 * r['n']}), "
           f"{r['iterations']} in-flight iterations in {r['chunk_s']:.3f} s"
           + (" (a list overflowed: the chunk stopped early)" if r["overflow"] else ""))
     print(f"  in-flight iteration      {r['per_iteration_ms']:.3f} ms "

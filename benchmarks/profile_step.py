@@ -13,13 +13,15 @@ out of the loop; before 2026-12-23 only the positions moved and the stages under
 
     python benchmarks/profile_step.py [--members 10] [--n 1000] [--iterations 200]
         [--skin 0.3] [--pair-headroom 1.2] [--one-cutoff] [--stages a,b,...]
-        [--mu-wall 0.3] [--full-walls] [--fusions K]
+        [--mu-wall 0.3] [--full-walls] [--no-wall-list] [--fusions K]
 
 ``--one-cutoff`` lists every pair within ``2 R_max + skin`` (the list before issue 13)
 instead of the per-species ``R_i + R_j + skin``; ``--pair-headroom`` is the slots' head-room
 over the pairs within reach. ``--mu-wall 0`` gives frictionless walls, which the model then
 evaluates without tangential terms (``ContactModel.wall_friction``, as ``build_model`` does);
 ``--full-walls`` keeps those terms (the law before that lever, same forces).
+``--no-wall-list`` evaluates every disk against every wall instead of the disk–wall list's
+entries (the kernel before that lever, same forces).
 
 Float64, Hertz-Mindlin, mu = 0.3, Phi = 0.84 squeezed 0.5 %; one CPU device (pin it with
 ``taskset -c 0`` for a single-core figure).
@@ -42,7 +44,7 @@ import jaxgran as jg  # noqa: E402
 from jaxgran.compiler import jit  # noqa: E402
 from jaxgran.throughput import dense_packings, time_step  # noqa: E402
 from jaxgran.forces import force_vectors, pair_contacts, sum_pair_ends  # noqa: E402
-from jaxgran.forces import wall_contacts  # noqa: E402
+from jaxgran.forces import all_wall_terms, listed_wall_terms  # noqa: E402
 from jaxgran.fusion_profile import fusion_times  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 
@@ -59,6 +61,8 @@ def main():
     parser.add_argument("--mu-wall", type=float, default=0.3)
     parser.add_argument("--full-walls", action="store_true",
                         help="tangential wall terms even at mu_wall = 0")
+    parser.add_argument("--no-wall-list", action="store_true",
+                        help="every disk against every wall (no disk-wall list)")
     parser.add_argument("--fusions", type=int, default=0, metavar="K",
                         help="also print the K longest XLA:CPU kernels of the full batched "
                              "Verlet step, from the JAX profiler (times include its "
@@ -70,17 +74,19 @@ def main():
                                mu_wall=args.mu_wall)
     packings = dense_packings(n, b)
     pair_fns, system, state = prepare_ensemble(model, params, packings, skin=args.skin)
-    pair_fns = dataclasses.replace(pair_fns, pair_headroom=args.pair_headroom)
+    pair_fns = dataclasses.replace(pair_fns, pair_headroom=args.pair_headroom,
+                                   wall_list=not args.no_wall_list)
     radius = None if args.one_cutoff else [p.radius for p in packings]
-    state = dataclasses.replace(state, pairs=pair_fns.allocate_batch(state.position,
-                                                                     radius=radius))
+    state = dataclasses.replace(state, pairs=pair_fns.allocate_batch(
+        state.position, walls=system.walls, radius=radius))
     dt = time_step(packings[0])
     within = float(jnp.mean(state.pairs.needed)) / n
     print(f"{b} x {n} disks, skin {args.skin}, "
           f"{'one cutoff 2 R_max' if args.one_cutoff else 'per-species cutoff R_i + R_j'}"
           f" + skin: {within:.2f} pairs within reach per disk, {state.pairs.capacity / n:.2f} "
           f"slots per disk (head-room {args.pair_headroom}); mu_wall {args.mu_wall}, wall "
-          f"friction terms {'on' if model.wall_friction else 'off'}; backend "
+          f"friction terms {'on' if model.wall_friction else 'off'}; "
+          f"{state.pairs.wall_list.capacity} disk-wall slots of {4 * n}; backend "
           f"{jax.default_backend()}, {os.cpu_count()} cores")
 
     def pairs_of(sy, st, eps):
@@ -113,26 +119,27 @@ def main():
         return jnp.sum(f) + jnp.sum(t) + jnp.sum(law_.history)
 
     def walls(sy, st, eps):
-        g, law_ = wall_contacts(model, sy.params, sy.particles, sy.walls, st.position + eps,
-                                st.velocity + eps, st.angular_velocity + eps,
-                                st.wall_history, dt)
-        return jnp.sum(force_vectors(g, law_)) + jnp.sum(law_.history)
+        args_ = (model, sy.params, sy.particles, sy.walls, st.position + eps,
+                 st.velocity + eps, st.angular_velocity + eps, st.wall_history, dt)
+        slots = st.pairs.wall_list.slots
+        w = listed_wall_terms(*args_, slots) if slots.shape[-1] else all_wall_terms(*args_)
+        return jnp.sum(w.force) + jnp.sum(w.torque) + jnp.sum(w.history)
 
     def forces(sy, st, eps, everything=False):
         r = jg.compute_forces(model, sy.params, sy.particles, sy.walls, st.position + eps,
                               st.velocity + eps, st.angular_velocity + eps, st.pairs.idx,
                               st.pairs.history, st.wall_history, dt,
-                              fan_in=st.pairs.fan_in)
+                              fan_in=st.pairs.fan_in, wall_slots=st.pairs.wall_list.slots)
         if everything:
             return sum(jnp.sum(x) for x in jax.tree_util.tree_leaves(r))
         return (jnp.sum(r.force) + jnp.sum(r.torque) + jnp.sum(r.pair_history)
                 + jnp.sum(r.wall_history))
 
     def skin_check(sy, st, eps):
-        return pair_fns.needs_rebuild(st.position + eps, st.pairs).astype(jnp.float64)
+        return pair_fns.needs_rebuild(st.position + eps, st.pairs, sy.walls).astype(jnp.float64)
 
     def rebuild(sy, st, eps):
-        p = pair_fns.rebuild(st.position + eps, st.pairs)
+        p = pair_fns.rebuild(st.position + eps, st.pairs, sy.walls)
         return jnp.sum(p.history) + jnp.sum(p.idx)
 
     def looped(one):

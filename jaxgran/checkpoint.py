@@ -14,6 +14,7 @@ from jaxgran.pytrees import replace
 from jaxgran.errors import ConfigError
 from jaxgran.neighbors import Capacity, PairListFns
 from jaxgran.pair_ops import fan_in_table, fan_in_width, most_ends
+from jaxgran.wall_list import build_wall_list
 from jaxgran.protocol.drive import start_members
 
 
@@ -35,14 +36,19 @@ def restore_members(r, saved: dict, header: dict):
     template = start_members(r.model, r.relaxation, r.protocol, r.protocol_params, r.system,
                              r.state, 0, **header.get("checkpoint", {}))
     leaves, treedef = jax.tree_util.tree_flatten(template)
-    tables = _fan_in_leaves(template)
+    tables, wall_lists = _field_leaves(template, "fan_in"), _field_leaves(template, "wall_list")
     # A checkpoint written before the pair lists carried their fan-in tables (2026-12-23)
-    # lacks those leaves; they are a function of the saved pair indices, rebuilt below.
-    without_tables = len(names) == len(leaves) - len(tables)
-    if len(leaves) != len(names) and not without_tables:
+    # or their disk-wall lists (2026-12-24) lacks those leaves; both are rebuilt below, the
+    # tables from the saved pair indices, the disk-wall lists at the saved positions of the
+    # last rebuild.
+    missing = {len(leaves): (), len(leaves) - len(wall_lists): wall_lists,
+               len(leaves) - len(wall_lists) - len(tables): tables + wall_lists}
+    if len(names) not in missing:
         raise ConfigError(f"the checkpoint holds {len(names)} arrays, this configuration "
                           f"needs {len(leaves)}: it was written by another jaxgran version")
-    saved_of = _saved_names(names, len(leaves), tables if without_tables else ())
+    without_tables = bool(set(tables) & set(missing[len(names)]))
+    without_walls = bool(set(wall_lists) & set(missing[len(names)]))
+    saved_of = _saved_names(names, len(leaves), missing[len(names)])
     pairs = template.loop.state.pairs
     n = pairs.fan_in.shape[-2]
     if without_tables:
@@ -55,6 +61,9 @@ def restore_members(r, saved: dict, header: dict):
         pairs=saved[saved_of[_leaf_of(template, pairs.idx)]].shape[-1],
         candidates=saved[saved_of[_leaf_of(template, pairs.neighbors.idx)]].shape[-1],
         fan_in=width)
+    if not without_walls and pairs.wall_list.capacity:
+        room = dataclasses.replace(room, walls=saved[saved_of[_leaf_of(
+            template, pairs.wall_list.slots)]].shape[-1])
     template = _with_capacity(r, template, room)
     leaves, treedef = jax.tree_util.tree_flatten(template)
     restored = []
@@ -74,15 +83,34 @@ def restore_members(r, saved: dict, header: dict):
             members.loop.state, pairs=_with_tables(members.loop.state.pairs, width))),
             base_state=replace(members.base_state,
                                pairs=_with_tables(members.base_state.pairs, width)))
+    if without_walls and pairs.wall_list.capacity:
+        skin = r.pair_fns.skin
+        members = replace(members, loop=replace(members.loop, state=replace(
+            members.loop.state, pairs=_with_wall_lists(members.loop.state.pairs,
+                                                       members.system.walls, skin))),
+            base_state=replace(members.base_state, pairs=_with_wall_lists(
+                members.base_state.pairs, members.base_system.walls, skin)))
     return members
 
 
-def _fan_in_leaves(members) -> tuple:
-    """Leaf numbers of the members' fan-in tables (found by field name: two lists may
-    share one table object)."""
+def _field_leaves(members, field: str) -> tuple:
+    """Leaf numbers of the members' leaves at or under the field ``field`` (found by name:
+    two lists may share one table object)."""
     paths = jax.tree_util.tree_flatten_with_path(members)[0]
     return tuple(k for k, (path, _) in enumerate(paths)
-                 if getattr(path[-1], "name", None) == "fan_in")
+                 if field in (getattr(key, "name", None) for key in path[-2:]))
+
+
+def _with_wall_lists(pairs, walls, skin):
+    """A stacked list with its disk-wall lists built at the positions of its last rebuild
+    against the walls now: an entry off such a list has a gap of at least the skin there,
+    and until the next rebuild its disk moves at most skin / 2 from there and the walls
+    at most skin / 2 from now, so it cannot touch. More entries than slots sets the
+    overflow flag, which the driver answers by regrowing."""
+    capacity = pairs.wall_list.capacity
+    built, cut = jax.vmap(lambda x, r, w: build_wall_list(x, r, w, skin, capacity))(
+        pairs.reference_position, pairs.radius, walls)
+    return replace(pairs, wall_list=built, overflow=pairs.overflow | cut)
 
 
 def _saved_names(names, count: int, missing) -> dict:
@@ -113,8 +141,11 @@ def _with_capacity(r, members, room: Capacity):
     size = members.phase.shape[0]
     both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]),
                                   members.loop.state, members.base_state)
-    stacked = r.pair_fns.allocate_batch(both.position, radius=both.pairs.radius, room=room,
-                                        history_dtype=both.pairs.history.dtype)
+    walls = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]),
+                                   members.system.walls, members.base_system.walls)
+    stacked = r.pair_fns.allocate_batch(
+        both.position, walls=walls if room.walls else None, radius=both.pairs.radius,
+        room=room, history_dtype=both.pairs.history.dtype)
     if PairListFns.capacity(stacked) != room:
         raise ConfigError(f"cannot rebuild pair lists with the checkpoint's buffers {room} "
                           f"(got {PairListFns.capacity(stacked)})")

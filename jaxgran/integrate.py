@@ -38,7 +38,7 @@ def evaluate(model: ContactModel, system: System, state: State, pairs: PairList,
     return compute_forces(model, system.params, system.particles, system.walls,
                           state.position, state.velocity, state.angular_velocity,
                           pairs.idx, pairs.history, state.wall_history, dt,
-                          fan_in=pairs.fan_in)
+                          fan_in=pairs.fan_in, wall_slots=pairs.wall_list.slots)
 
 
 def initial_state(model: ContactModel, system: System, position, pairs: PairList,
@@ -164,7 +164,7 @@ def kick(model, system: System, state: State, pairs: PairList, drifted, dt, glob
 def verlet_step(model, pair_fns, system: System, state: State, dt, global_damping=0.0):
     """One velocity-Verlet step; returns ``(new_state, force_result)``."""
     drifted = drift(model, system, state, dt)
-    pairs = pair_fns.update(drifted[0], state.pairs, friction=model.friction)
+    pairs = pair_fns.update(drifted[0], state.pairs, system.walls, friction=model.friction)
     return _kick(model, system, state, pairs, drifted, dt, global_damping)
 
 
@@ -179,7 +179,8 @@ def verlet_step_batch(model, pair_fns, system: System, state: State, dt, global_
     the one it has alone, bit for bit.
     """
     drifted = jax.vmap(lambda sy, st: drift(model, sy, st, dt))(system, state)
-    pairs = pair_fns.update_batch(drifted[0], state.pairs, friction=model.friction)
+    pairs = pair_fns.update_batch(drifted[0], state.pairs, system.walls,
+                                  friction=model.friction)
     return jax.vmap(lambda sy, st, p, d: _kick(model, sy, st, p, d, dt, global_damping))(
         system, state, pairs, drifted)
 

@@ -21,8 +21,12 @@ the first disk, then those where it is the second, each in slot order). The forc
 sums a disk's contacts by gathering along its row instead of scattering the pair forces
 (:func:`jaxgran.forces.compute_forces`): the same terms in the same order, so the same bits.
 
-Overflow of jax-md's fixed buffers (neighbour or cell list), of the pair slots or of the
-fan-in table's width sets a sticky flag inside ``jit``; the host then reallocates with more
+Each rebuild also rebuilds the disk–wall list (:mod:`jaxgran.wall_list`), and a list is
+rebuilt when a wall plane moved more than skin / 2 as well, so the force kernel visits the
+disk–wall entries within reach instead of all N x 4 (``walls`` given at allocation).
+
+Overflow of jax-md's fixed buffers (neighbour or cell list), of the pair slots, of the
+disk–wall slots or of the fan-in table's width sets a sticky flag inside ``jit``; the host then reallocates with more
 room and redoes the work (:func:`jaxgran.engine` does this), so a contact is never dropped
 silently.
 """
@@ -42,6 +46,9 @@ from jaxgran.compiler import jit
 from jaxgran.pair_ops import (canonical_pairs, compact_pairs, fan_in_table, fan_in_width,
                               most_ends, remap_history, within_reach)
 from jaxgran.pytrees import pytree_dataclass
+from jaxgran.wall_list import (WallList, build_wall_list, no_wall_list, walls_at,
+                               walls_moved, within_wall_reach)
+from jaxgran.walls import Walls
 
 ListMode = Literal["skin", "always", "all_pairs"]
 
@@ -62,6 +69,8 @@ class PairList:
       fan_in: (N, W) int, the fan-in table (:func:`fan_in_table`) of ``idx``: row i holds
         the positions, in the 2C pair ends (first ends, then second ends), of disk i's
         ends; unused entries hold 2C.
+      wall_list: the disk–wall entries within reach (:class:`~jaxgran.wall_list.WallList`;
+        of capacity 0 when the force kernel evaluates every disk against every wall).
       neighbors: the jax-md ``NeighborList`` (None for the all-pairs reference).
     """
 
@@ -73,6 +82,7 @@ class PairList:
     radius: jnp.ndarray
     needed: jnp.ndarray
     fan_in: jnp.ndarray
+    wall_list: WallList
     neighbors: object = None
 
     @property
@@ -89,12 +99,14 @@ class Capacity:
       candidates: jax-md's neighbour buffer (pairs within ``2 R_max + skin``); 0 if none.
       cells: jax-md's cell-list capacity; 0 if none.
       fan_in: width W of the fan-in table (the most pair ends one disk may have).
+      walls: slots of the disk–wall list (0: no list, every disk–wall entry evaluated).
     """
 
     pairs: int = 0
     candidates: int = 0
     cells: int = 0
     fan_in: int = 0
+    walls: int = 0
 
     def union(self, other: "Capacity") -> "Capacity":
         """The larger of each size."""
@@ -115,8 +127,11 @@ class PairListFns:
       mode: ``"skin"`` (rebuild when needed), ``"always"`` (rebuild every update) or
         ``"all_pairs"`` (a fixed list of all N(N-1)/2 pairs: the O(N^2) reference for tests).
       capacity_multiplier: head-room of the jax-md buffers at allocation.
-      pair_headroom: head-room of the pair slots over the pairs within reach at allocation
-        (or at the overflow that a reallocation answers).
+      pair_headroom: head-room of the pair slots (and of the disk–wall slots) over the
+        pairs (entries) within reach at allocation (or at the overflow that a reallocation
+        answers).
+      wall_list: build a disk–wall list where the walls are given at allocation (False:
+        every disk–wall entry is evaluated, the reference).
     """
 
     box: tuple
@@ -126,6 +141,7 @@ class PairListFns:
     mode: ListMode = "skin"
     capacity_multiplier: float = 1.5
     pair_headroom: float = 1.2
+    wall_list: bool = True
 
     def __post_init__(self):
         if self.mode not in ("skin", "always", "all_pairs"):
@@ -140,12 +156,18 @@ class PairListFns:
                                     float(self.max_diameter + self.skin),
                                     float(self.capacity_multiplier))
 
-    def allocate(self, position, *, radius=None, previous: PairList | None = None,
-                 room: Capacity = Capacity(), history_dtype=None) -> PairList:
+    def allocate(self, position, *, walls: Walls | None = None, radius=None,
+                 previous: PairList | None = None, room: Capacity = Capacity(),
+                 history_dtype=None) -> PairList:
         """Build a list for ``position`` on the host (not inside ``jit``).
 
         Args:
           position: (N, 2) positions.
+          walls: the walls now, for the disk–wall list. Without them the list has none
+            (every disk–wall entry is evaluated), unless ``previous`` has one: it is then
+            rebuilt at ``position`` against the planes ``previous`` was built against, which
+            stay its reference, so the next :meth:`update` (every driver's step begins with
+            one) rebuilds it if the walls have moved since.
           radius: (N,) radii (default: those of ``previous``, else ``max_diameter / 2`` for
             every disk, one cutoff for all pairs).
           previous: a list whose history is carried over by pair key (reallocation).
@@ -156,11 +178,13 @@ class PairListFns:
         Returns:
           A new :class:`PairList` that has not overflowed.
         """
-        (one,) = self._allocate_members([position], [radius], [previous], room, history_dtype)
+        (one,) = self._allocate_members([position], [radius], [previous], room, history_dtype,
+                                        [walls])
         return one
 
-    def allocate_batch(self, positions, *, radius=None, previous=None,
-                       room: Capacity = Capacity(), history_dtype=None) -> PairList:
+    def allocate_batch(self, positions, *, walls: Walls | None = None, radius=None,
+                       previous=None, room: Capacity = Capacity(),
+                       history_dtype=None) -> PairList:
         """:meth:`allocate` for B configurations at one capacity, stacked for ``vmap``.
 
         Every member's buffers are sized first and each member is then allocated once at
@@ -169,6 +193,7 @@ class PairListFns:
 
         Args:
           positions: (B, N, 2) positions, or a sequence of B (N, 2) arrays.
+          walls: stacked walls (leading axis B), or None (see :meth:`allocate`).
           radius: (B, N) radii (default: those of ``previous``, else ``max_diameter / 2``).
           previous: stacked lists (leading axis B) or a sequence of B lists whose histories
             are carried over by pair key.
@@ -181,11 +206,13 @@ class PairListFns:
             previous = [jax.tree_util.tree_map(lambda a, k=k: a[k], previous)
                         for k in range(size)]
         radii = [None] * size if radius is None else [radius[k] for k in range(size)]
+        member_walls = ([None] * size if walls is None else
+                        [jax.tree_util.tree_map(lambda a, k=k: a[k], walls) for k in range(size)])
         lists = self._allocate_members([positions[k] for k in range(size)], radii,
-                                       list(previous), room, history_dtype)
+                                       list(previous), room, history_dtype, member_walls)
         return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
 
-    def _allocate_members(self, positions, radii, previous, room, history_dtype):
+    def _allocate_members(self, positions, radii, previous, room, history_dtype, walls):
         positions = [jnp.asarray(x) for x in positions]
         n = positions[0].shape[0]
         if n * (n + 1) >= np.iinfo(np.int32).max and not jax.config.jax_enable_x64:
@@ -214,8 +241,10 @@ class PairListFns:
             idxs = [_compact_compiled(c, keep, n, slots)
                     for c, (keep, _) in zip(candidates, kept)]
             width = max(fan_in_width(most_ends(jnp.stack(idxs), n)), room.fan_in)
+        wall_lists = self._wall_lists(positions, radii, previous, room, walls)
         out = []
-        for x, r, p, idx, count, nbrs in zip(positions, radii, previous, idxs, needed, lists):
+        for x, r, p, idx, count, nbrs, wl in zip(positions, radii, previous, idxs, needed,
+                                                  lists, wall_lists):
             dtype = history_dtype or x.dtype
             history = jnp.zeros(idx.shape[1], dtype)
             if p is not None:
@@ -223,8 +252,29 @@ class PairListFns:
             fan_in, _ = _fan_in_compiled(idx, n, width)
             out.append(PairList(idx=idx, history=history, reference_position=x,
                                 overflow=jnp.zeros((), bool), rebuilds=jnp.zeros((), jnp.int32),
-                                radius=r, needed=count, fan_in=fan_in, neighbors=nbrs))
+                                radius=r, needed=count, fan_in=fan_in, wall_list=wl,
+                                neighbors=nbrs))
         return out
+
+    def _wall_lists(self, positions, radii, previous, room, walls) -> list:
+        """Each member's disk–wall list, all of one capacity (see :meth:`allocate`)."""
+        against = [w if w is not None
+                   else walls_at(p.wall_list.planes) if p is not None and p.wall_list.capacity
+                   else None for w, p in zip(walls, previous)]
+        listed = [w is not None for w in against]
+        if self.mode == "all_pairs" or not self.wall_list or not any(listed):
+            if room.walls:
+                raise ValueError(f"room for {room.walls} disk-wall slots, but no walls to "
+                                 "build the disk-wall list against: pass walls=")
+            return [no_wall_list(x.dtype) for x in positions]
+        if not all(listed):
+            raise ValueError("pass walls for every member or for none: a batch shares one "
+                             "disk-wall list layout")
+        counts = [int(_wall_reach_compiled(x, r, w, self.skin)[1])
+                  for x, r, w in zip(positions, radii, against)]
+        slots = max([room.walls, 1] + [int(np.ceil(c * self.pair_headroom)) for c in counts])
+        return [_build_walls_compiled(x, r, w, self.skin, slots)[0]
+                for x, r, w in zip(positions, radii, against)]
 
     def _jax_md_lists(self, positions, room: Capacity) -> list:
         """jax-md lists of ``positions``, all with one buffer size that none overflows."""
@@ -256,15 +306,16 @@ class PairListFns:
         """The buffer sizes of a list (one member or a stacked batch: they are static)."""
         nbrs = pairs.neighbors
         width = int(pairs.fan_in.shape[-1])
+        walls = int(pairs.wall_list.capacity)
         if nbrs is None:
-            return Capacity(pairs=pairs.capacity, fan_in=width)
+            return Capacity(pairs=pairs.capacity, fan_in=width, walls=walls)
         return Capacity(pairs=pairs.capacity, candidates=int(nbrs.max_occupancy),
-                        cells=int(nbrs.cell_list_capacity or 0), fan_in=width)
+                        cells=int(nbrs.cell_list_capacity or 0), fan_in=width, walls=walls)
 
     def grown(self, *overflowed: PairList) -> Capacity:
         """Buffer sizes that answer the overflow the lists (members or stacked batches)
         reported: the pair slots sized from the pairs found within reach (and at least
-        1.25 times what they had), jax-md's buffers doubled where they overflowed, the
+        1.25 times what they had), the disk–wall slots likewise, jax-md's buffers doubled where they overflowed, the
         fan-in table widened past the most ends a disk had (at least 1.25 times)."""
         room = Capacity()
         for pairs in overflowed:
@@ -277,6 +328,11 @@ class PairListFns:
                 # reallocates a bounded number of times, whatever the head-room
                 slots = max(int(np.ceil(needed * self.pair_headroom)),
                             int(np.ceil(1.25 * have.pairs)))
+            walls = have.walls
+            wall_needed = int(np.max(np.asarray(pairs.wall_list.needed)))
+            if walls and wall_needed > walls:
+                walls = max(int(np.ceil(wall_needed * self.pair_headroom)),
+                            int(np.ceil(1.25 * walls)))
             fan_in = have.fan_in
             most = most_ends(pairs.idx, pairs.fan_in.shape[-2])
             if most > have.fan_in:
@@ -290,7 +346,7 @@ class PairListFns:
                     candidates = max(2 * candidates, 16)
                 if np.any(hit & ((codes & partition.PEC.CELL_LIST_OVERFLOW) != 0)):
                     cells = max(2 * cells, 2)
-            room = room.union(Capacity(slots, candidates, cells, fan_in))
+            room = room.union(Capacity(slots, candidates, cells, fan_in, walls))
         return room
 
     def grow(self, position, overflowed: PairList, *, previous: PairList) -> PairList:
@@ -309,17 +365,23 @@ class PairListFns:
     def _shift(self, position):
         return position + jnp.asarray(self.offset, position.dtype)
 
-    def needs_rebuild(self, position, pairs: PairList) -> jnp.ndarray:
-        """True when some disk moved more than skin / 2 since the last rebuild."""
+    def needs_rebuild(self, position, pairs: PairList, walls: Walls | None) -> jnp.ndarray:
+        """True when some disk moved more than skin / 2 since the last rebuild, or (with a
+        disk–wall list) a wall plane stands more than skin / 2 from its list's."""
         if self.mode == "all_pairs":
             return jnp.zeros((), bool)
         if self.mode == "always":
             return jnp.ones((), bool)
         moved_sq = jnp.sum((position - pairs.reference_position) ** 2, axis=-1)
-        return jnp.max(moved_sq) > (0.5 * self.skin) ** 2
+        needs = jnp.max(moved_sq) > (0.5 * self.skin) ** 2
+        if pairs.wall_list.capacity:
+            needs = needs | walls_moved(pairs.wall_list, _given(walls), self.skin)
+        return needs
 
-    def rebuild(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
-        """Rebuild now (inside ``jit``), carrying the history over by pair key."""
+    def rebuild(self, position, pairs: PairList, walls: Walls | None, *,
+                friction: bool = True) -> PairList:
+        """Rebuild now (inside ``jit``), carrying the history over by pair key; ``walls``
+        (the walls now) rebuild the disk–wall list, if the list has one."""
         if self.mode == "all_pairs":
             return pairs
         n = position.shape[0]
@@ -332,12 +394,18 @@ class PairListFns:
         fan_in, most = fan_in_table(idx, n, pairs.fan_in.shape[-1])
         overflow = (pairs.overflow | (nbrs.did_buffer_overflow != 0) | (count > pairs.capacity)
                     | (most > pairs.fan_in.shape[-1]))
+        wall_list = pairs.wall_list
+        if wall_list.capacity:
+            wall_list, cut = build_wall_list(position, pairs.radius, _given(walls), self.skin,
+                                             wall_list.capacity, wall_list.needed)
+            overflow = overflow | cut
         return PairList(idx=idx, history=history, reference_position=position,
                         overflow=overflow, rebuilds=pairs.rebuilds + 1, radius=pairs.radius,
                         needed=jnp.maximum(pairs.needed, count), fan_in=fan_in,
-                        neighbors=nbrs)
+                        wall_list=wall_list, neighbors=nbrs)
 
-    def update_batch(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
+    def update_batch(self, position, pairs: PairList, walls: Walls | None, *,
+                     friction: bool = True) -> PairList:
         """:meth:`update` for a stacked batch, with one rebuild decision for all members.
 
         Under plain ``vmap`` the rebuild ``lax.cond`` becomes a select that rebuilds every
@@ -346,17 +414,25 @@ class PairListFns:
         """
         if self.mode == "all_pairs":
             return pairs
-        needs = jnp.any(jax.vmap(self.needs_rebuild)(position, pairs))
-        rebuild = jax.vmap(lambda x, p: self.rebuild(x, p, friction=friction))
-        return jax.lax.cond(needs, lambda p: rebuild(position, p), lambda p: p, pairs)
+        needs = jnp.any(jax.vmap(self.needs_rebuild)(position, pairs, walls))
+        rebuild = jax.vmap(lambda x, p, w: self.rebuild(x, p, w, friction=friction))
+        return jax.lax.cond(needs, lambda p: rebuild(position, p, walls), lambda p: p, pairs)
 
-    def update(self, position, pairs: PairList, *, friction: bool = True) -> PairList:
-        """Rebuild if needed (``lax.cond``), else return ``pairs`` unchanged."""
+    def update(self, position, pairs: PairList, walls: Walls | None, *,
+               friction: bool = True) -> PairList:
+        """Rebuild if needed (``lax.cond``), else return ``pairs`` unchanged.
+
+        Args:
+          position: (N, 2) positions now.
+          pairs: the list.
+          walls: the walls now (None only for a list without a disk–wall list).
+          friction: carry the tangential histories over at a rebuild.
+        """
         if self.mode == "all_pairs":
             return pairs
         return jax.lax.cond(
-            self.needs_rebuild(position, pairs),
-            lambda p: self.rebuild(position, p, friction=friction),
+            self.needs_rebuild(position, pairs, walls),
+            lambda p: self.rebuild(position, p, walls, friction=friction),
             lambda p: p,
             pairs,
         )
@@ -372,6 +448,16 @@ _compact_compiled = jit(compact_pairs, static_argnums=(2, 3))
 _within_reach_compiled = jit(within_reach)
 _remap_compiled = jit(remap_history, static_argnums=(3,))
 _fan_in_compiled = jit(fan_in_table, static_argnums=(1, 2))
+_wall_reach_compiled = jit(within_wall_reach)
+_build_walls_compiled = jit(build_wall_list, static_argnums=(4,))
+
+
+def _given(walls):
+    """``walls``, which a list with a disk–wall list needs at every update."""
+    if walls is None:
+        raise ValueError("this pair list has a disk-wall list: pass the walls now to its "
+                         "update (PairListFns.update(position, pairs, walls))")
+    return walls
 
 
 @functools.lru_cache(maxsize=None)

@@ -90,7 +90,7 @@ def test_a_disk_past_the_fan_in_width_is_flagged_and_regrown(packing):
     pairs = state.pairs
     most = int(jnp.max(jnp.sum(pairs.fan_in < 2 * pairs.capacity, axis=1)))
     narrow = jg.PairList(**{**pairs.__dict__, "fan_in": pairs.fan_in[:, :most - 1]})
-    rebuilt = jax.jit(pair_fns.rebuild)(state.position, narrow)
+    rebuilt = jax.jit(pair_fns.rebuild)(state.position, narrow, system.walls)
     assert bool(rebuilt.overflow)
     assert pair_fns.grown(rebuilt).fan_in >= most
     grown = pair_fns.grow(state.position, rebuilt, previous=narrow)

@@ -156,32 +156,48 @@ def test_resume_after_any_chunk_is_bit_identical(straight, tmp_path, monkeypatch
         np.testing.assert_array_equal(resumed.table[key], value, err_msg=key)
 
 
-def test_a_checkpoint_from_before_the_fan_in_tables_resumes_the_same_state(tmp_path):
-    """A results file written before the pair lists carried fan-in tables (two leaves
-    fewer) is put back with the tables rebuilt from its pair indices: every leaf equals
-    the one restored from the current format; a checkpoint missing anything else is
+@pytest.mark.parametrize("dropped", [("fan_in", "wall_list"), ("wall_list",)],
+                         ids=["before-fan-in-tables", "before-disk-wall-lists"])
+def test_an_older_checkpoint_resumes_the_same_state(tmp_path, dropped):
+    """A results file written before the pair lists carried fan-in tables (2026-12-23) or
+    disk-wall lists (2026-12-24) lacks those leaves. It is put back with the tables rebuilt
+    from its pair indices (every leaf equals the one restored from the current format) and
+    the disk-wall lists rebuilt at the positions of the last rebuild: every entry touching
+    now is listed, so the forces are the same. A checkpoint missing anything else is
     refused."""
     import jax
 
     from jaxgran.build import build
     from jaxgran.checkpoint import restore_members
+    from jaxgran.walls import wall_gaps
 
     run(TINY.replace(protocol={"n_cycles": 1}), tmp_path, progress=False)
     saved = Results.load(tmp_path)
     r = build(TINY, bound=saved.header["relaxation"]["verlet_bound"])
     members = restore_members(r, saved.checkpoint, saved.header)
     paths = jax.tree_util.tree_flatten_with_path(members)[0]
-    tables = {k for k, (path, _) in enumerate(paths) if path[-1].name == "fan_in"}
-    assert len(tables) == 2 and len(paths) == len(saved.checkpoint)
-    kept = [saved.checkpoint[f"leaf{k:03d}"] for k in range(len(paths)) if k not in tables]
-    older = {f"leaf{k:03d}": value for k, value in enumerate(kept)}
-    again = restore_members(r, older, saved.header)
-    for (path, want), got in zip(paths, jax.tree_util.tree_leaves(again)):
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(want),
-                                      err_msg=jax.tree_util.keystr(path))
-    del older[f"leaf{len(kept) - 1:03d}"]
+    names = [tuple(getattr(key, "name", None) for key in path) for path, _ in paths]
+    older = {k for k, name in enumerate(names) if set(name) & set(dropped)}
+    walls = {k for k, name in enumerate(names) if "wall_list" in name}
+    assert len(paths) == len(saved.checkpoint) and len(walls) == 6
+    assert len(older) == 6 + 2 * ("fan_in" in dropped)
+    kept = [saved.checkpoint[f"leaf{k:03d}"] for k in range(len(paths)) if k not in older]
+    older_file = {f"leaf{k:03d}": value for k, value in enumerate(kept)}
+    again = restore_members(r, older_file, saved.header)
+    for k, ((path, want), got) in enumerate(zip(paths, jax.tree_util.tree_leaves(again))):
+        if k not in walls:
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want),
+                                          err_msg=jax.tree_util.keystr(path))
+    for state, system in ((again.loop.state, again.system),
+                          (again.base_state, again.base_system)):
+        for b in range(state.position.shape[0]):
+            gaps = wall_gaps(jax.tree_util.tree_map(lambda a: a[b], system.walls),
+                             state.position[b]) - system.particles.radius[b][:, None]
+            touching = set(np.flatnonzero(np.asarray(gaps).ravel() < 0).tolist())
+            assert touching <= set(np.asarray(state.pairs.wall_list.slots[b]).tolist())
+    del older_file[f"leaf{len(kept) - 1:03d}"]
     with pytest.raises(ConfigError, match="another jaxgran version"):
-        restore_members(r, older, saved.header)
+        restore_members(r, older_file, saved.header)
 
 
 def test_another_configuration_is_refused(straight):

@@ -230,7 +230,7 @@ def doubled_room(pair_fns, state):
     jax-md's buffers, is met by starting it with more room)."""
     have = PairListFns.capacity(state.pairs)
     room = Capacity(pairs=2 * have.pairs, candidates=2 * have.candidates, cells=2 * have.cells,
-                    fan_in=2 * have.fan_in)
+                    fan_in=2 * have.fan_in, walls=2 * have.walls)
     if state.position.ndim == 2:
         pairs = pair_fns.allocate(state.position, previous=state.pairs, room=room)
     else:

@@ -11,6 +11,7 @@ from jaxgran.integrate import initial_state_batch
 from jaxgran.neighbors import PairList
 from jaxgran.packing import Packing, pair_list_fns
 from jaxgran.state import Dissipation, System
+from jaxgran.wall_list import no_wall_list
 
 
 def stack(trees):
@@ -55,8 +56,9 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
     systems = [System(own, p.particles(dtype), p.walls(dtype))
                for p, own in zip(packings, per_member)]
     positions = [jnp.asarray(p.position, dtype) for p in packings]
-    lists = pair_fns.allocate_batch(positions, radius=[p.radius for p in packings])
     system = stack(systems)
+    lists = pair_fns.allocate_batch(positions, walls=system.walls,
+                                    radius=[p.radius for p in packings])
     return pair_fns, system, initial_state_batch(model, system, jnp.stack(positions), lists)
 
 
@@ -93,9 +95,10 @@ def restore_state(model, pair_fns, system, state, saved: dict):
                     reference_position=x, overflow=jnp.zeros((), bool),
                     rebuilds=jnp.zeros((), jnp.int32), radius=system.particles.radius[k],
                     needed=jnp.zeros((), jnp.int32),
-                    fan_in=jnp.zeros((x.shape[0], 0), jnp.int32))
+                    fan_in=jnp.zeros((x.shape[0], 0), jnp.int32),
+                    wall_list=no_wall_list(dtype))
            for k, x in enumerate(positions)]
-    lists = pair_fns.allocate_batch(positions, previous=old)
+    lists = pair_fns.allocate_batch(positions, walls=walls, previous=old)
     restored = initial_state_batch(
         model, system, jnp.stack(positions), lists,
         velocity=jnp.asarray(saved["velocity"], dtype),

@@ -296,10 +296,11 @@ def iterate(model, pair_fns, relaxer, protocol, params, m: Member) -> Member:
     force_system = system if relaxer.dashpots else jax.vmap(relaxer.dynamics)(system)
     if perturbs and not relaxer.dashpots:
         force_system = select(shaking, system, force_system)
-    pairs = pair_fns.update_batch(position, state.pairs, friction=model.friction)
+    pairs = pair_fns.update_batch(position, state.pairs, system.walls,
+                                  friction=model.friction)
     forces = jax.vmap(lambda sy, x, v, w, p, h, t: compute_forces(
         model, sy.params, sy.particles, sy.walls, x, v, w, p.idx, p.history, h, t,
-        fan_in=p.fan_in))(
+        fan_in=p.fan_in, wall_slots=p.wall_list.slots))(
         force_system, position, velocity, omega, pairs, state.wall_history, dt)
     landed = jax.vmap(relaxer.land)(system, relax_move, pairs, forces)
 

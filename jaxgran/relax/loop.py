@@ -96,10 +96,14 @@ def relax_one(model, pair_fns, config, system, state) -> RelaxResult:
 
     def body(loop):
         move = m.move(system, loop)
-        pairs = pair_fns.update(move.position, loop.state.pairs, friction=model.friction)
+        pairs = pair_fns.update(move.position, loop.state.pairs, system.walls,
+                                friction=model.friction)
         forces = evaluate(model, system, moved_state(move), pairs, move.dt)
         return m.land(system, move, pairs, forces)
 
+    if state.pairs.wall_list.capacity:  # the walls may have moved since the last update
+        state = replace(state, pairs=pair_fns.update(state.position, state.pairs,
+                                                     system.walls, friction=model.friction))
     loop = m.start(system, state, evaluate(model, system, state, state.pairs, 0.0))
     loop = jax.lax.while_loop(lambda l: l.status == st.RUNNING, body, loop)
     return finish(model, system, loop.state, loop.status, loop.iteration, config.tolerance)
@@ -113,12 +117,15 @@ def relax_batch(model, pair_fns, config, system, state) -> RelaxResult:
 
     def body(loop):
         move = jax.vmap(m.move)(system, loop)
-        pairs = pair_fns.update_batch(move.position, loop.state.pairs,
+        pairs = pair_fns.update_batch(move.position, loop.state.pairs, system.walls,
                                       friction=model.friction)
         forces = jax.vmap(lambda sy, mv, p: evaluate(model, sy, moved_state(mv), p, mv.dt))(
             system, move, pairs)
         return select(running(loop), jax.vmap(m.land)(system, move, pairs, forces), loop)
 
+    if state.pairs.wall_list.capacity:  # the walls may have moved since the last update
+        state = replace(state, pairs=pair_fns.update_batch(
+            state.position, state.pairs, system.walls, friction=model.friction))
     first = jax.vmap(lambda sy, s: evaluate(model, sy, s, s.pairs, 0.0))(system, state)
     loop = jax.vmap(m.start)(system, state, first)
     loop = jax.lax.while_loop(lambda l: jnp.any(running(l)), body, loop)
