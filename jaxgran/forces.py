@@ -5,10 +5,11 @@ One evaluation gathers the pairs of the half list, runs the contact law once per
 one's force), sums each disk's pair ends along its row of the fan-in table (a gather; a
 segment sum, the same terms in the same order, when no table is given), and adds the
 disk–wall contacts: those of the disk–wall list (:mod:`jaxgran.wall_list`) when one is
-given, else all N x 4. A disk's wall forces come out with the same bits either way (an
-entry off the list exerts an exact zero, and a disk touches at most two walls, whose two
-terms add in either order to the same sum); the sums over contacts (wall forces, stress,
-energies) run over other terms in another order and round differently. It also returns what a step row needs: wall forces,
+given, else all N x 4. A disk's wall terms come out with the same bits either way without
+FMA contraction (an entry off the list exerts an exact zero, and a disk touches at most
+two walls, whose two terms add in either order to the same sum); in a compiled step the
+sum with the pair forces fuses differently, an ulp apart in some disks, and the sums over
+contacts (wall forces, stress, energies) run in another order. It also returns what a step row needs: wall forces,
 Love–Weber stress, contact counts and energies.
 """
 
@@ -242,10 +243,10 @@ def all_wall_terms(model, params, particles, walls, position, velocity, angular_
 def listed_wall_terms(model, params, particles, walls, position, velocity,
                       angular_velocity, history, dt, slots) -> WallTerms:
     """The entries of a disk–wall list ``slots`` (K,). Per disk, the forces, torques and
-    histories equal :func:`all_wall_terms`' bits: an entry off the list is not touching
-    and adds an exact zero there, and a disk is listed at most once per wall, so its
-    terms (at most two touching) add in slot order to the same sum. The sums over
-    contacts run in slot order (``slot_sum``: the same bits at any capacity)."""
+    histories equal :func:`all_wall_terms`' bits without FMA contraction: an entry off the
+    list is not touching and adds an exact zero there, and a disk is listed at most once
+    per wall, so its terms (at most two touching) add in slot order to the same sum. The
+    sums over contacts run in slot order (``slot_sum``: the same bits at any capacity)."""
     n = position.shape[0]
     wg, wl = listed_wall_contacts(model, params, particles, walls, position, velocity,
                                   angular_velocity, history, dt, slots)
