@@ -34,20 +34,20 @@ silently.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Literal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition, space
+from jax_md import partition
 
 from jaxgran.compiler import jit
 from jaxgran.pair_ops import (canonical_pairs, compact_pairs, fan_in_table, fan_in_width,
                               most_ends, remap_history, within_reach)
 from jaxgran.pytrees import pytree_dataclass
-from jaxgran.wall_list import (WallList, build_wall_list, no_wall_list, walls_at,
-                               walls_moved, within_wall_reach)
+from jaxgran.jax_md_lists import lists_at_one_capacity, neighbor_fns
+from jaxgran.wall_list import (WallList, allocate_wall_lists, build_wall_list, walls_at,
+                               walls_moved)
 from jaxgran.walls import Walls
 
 ListMode = Literal["skin", "always", "all_pairs"]
@@ -152,7 +152,7 @@ class PairListFns:
             raise ValueError(f"pair_headroom {self.pair_headroom!r} must be >= 1")
 
     def _jax_md_fns(self):
-        return _jax_md_neighbor_fns(tuple(float(x) for x in self.box),
+        return neighbor_fns(tuple(float(x) for x in self.box),
                                     float(self.max_diameter + self.skin),
                                     float(self.capacity_multiplier))
 
@@ -261,45 +261,16 @@ class PairListFns:
         against = [w if w is not None
                    else walls_at(p.wall_list.planes) if p is not None and p.wall_list.capacity
                    else None for w, p in zip(walls, previous)]
-        listed = [w is not None for w in against]
-        if self.mode == "all_pairs" or not self.wall_list or not any(listed):
-            if room.walls:
-                raise ValueError(f"room for {room.walls} disk-wall slots, but no walls to "
-                                 "build the disk-wall list against: pass walls=")
-            return [no_wall_list(x.dtype) for x in positions]
-        if not all(listed):
-            raise ValueError("pass walls for every member or for none: a batch shares one "
-                             "disk-wall list layout")
-        counts = [int(_wall_reach_compiled(x, r, w, self.skin)[1])
-                  for x, r, w in zip(positions, radii, against)]
-        slots = max([room.walls, 1] + [int(np.ceil(c * self.pair_headroom)) for c in counts])
-        return [_build_walls_compiled(x, r, w, self.skin, slots)[0]
-                for x, r, w in zip(positions, radii, against)]
+        if self.mode == "all_pairs" or not self.wall_list:
+            against = [None] * len(against)
+        return allocate_wall_lists(positions, radii, against, self.skin, self.pair_headroom,
+                                   room.walls)
 
     def _jax_md_lists(self, positions, room: Capacity) -> list:
         """jax-md lists of ``positions``, all with one buffer size that none overflows."""
-        fns = self._jax_md_fns()
-        lists = [_shared_cell_list(fns.allocate(self._shift(x)), self.box,
-                                   self.capacity_multiplier) for x in positions]
-        capacity = max([room.candidates] + [nbrs.max_occupancy for nbrs in lists])
-        cells = None
-        if lists[0].cell_list_capacity is not None:
-            cells = max([room.cells] + [nbrs.cell_list_capacity for nbrs in lists])
-        while True:
-            lists = [nbrs if (not nbrs.did_buffer_overflow and nbrs.max_occupancy == capacity
-                              and nbrs.cell_list_capacity == cells)
-                     else _resize(nbrs, capacity, cells, self._shift(x))
-                     for nbrs, x in zip(lists, positions)]
-            code = 0
-            for nbrs in lists:
-                if nbrs.did_buffer_overflow:
-                    code |= int(nbrs.error.code)
-            if not code:
-                return lists
-            if code & partition.PEC.NEIGHBOR_LIST_OVERFLOW:
-                capacity = 2 * capacity
-            if cells is not None and code & partition.PEC.CELL_LIST_OVERFLOW:
-                cells = 2 * cells
+        return lists_at_one_capacity(self._jax_md_fns(), [self._shift(x) for x in positions],
+                                     self.box, self.capacity_multiplier, room.candidates,
+                                     room.cells)
 
     @staticmethod
     def capacity(pairs: PairList) -> Capacity:
@@ -448,8 +419,6 @@ _compact_compiled = jit(compact_pairs, static_argnums=(2, 3))
 _within_reach_compiled = jit(within_reach)
 _remap_compiled = jit(remap_history, static_argnums=(3,))
 _fan_in_compiled = jit(fan_in_table, static_argnums=(1, 2))
-_wall_reach_compiled = jit(within_wall_reach)
-_build_walls_compiled = jit(build_wall_list, static_argnums=(4,))
 
 
 def _given(walls):
@@ -458,45 +427,3 @@ def _given(walls):
         raise ValueError("this pair list has a disk-wall list: pass the walls now to its "
                          "update (PairListFns.update(position, pairs, walls))")
     return walls
-
-
-@functools.lru_cache(maxsize=None)
-def _jax_md_neighbor_fns(box: tuple, cutoff: float, capacity_multiplier: float):
-    """jax-md list functions, one set per geometry.
-
-    Cached because jax-md's lists carry these closures as static fields: the same closures
-    give the same tree structure, so lists of one geometry stack under ``vmap`` and a
-    reallocation to an already-seen capacity reuses the compiled program.
-    dr_threshold = 0 makes jax-md's update rebuild unconditionally: the rebuild decision is
-    ours, so it can be taken once for a whole batch (issue 4).
-    """
-    return partition.neighbor_list(
-        space.free()[0],
-        jnp.asarray(box),
-        cutoff,
-        dr_threshold=0.0,
-        capacity_multiplier=capacity_multiplier,
-        format=partition.OrderedSparse,
-    )
-
-
-@functools.lru_cache(maxsize=None)
-def _cell_list_fns(box: tuple, cell_size: float, capacity_multiplier: float):
-    return partition.cell_list(jnp.asarray(box), cell_size, capacity_multiplier)
-
-
-def _shared_cell_list(nbrs, box, capacity_multiplier):
-    """Swap the cell-list closures jax-md made at allocation for a cached, equal set
-    (same reason as :func:`_jax_md_neighbor_fns`)."""
-    if nbrs.cell_list_fn is None:
-        return nbrs
-    fns = _cell_list_fns(tuple(float(x) for x in box), float(nbrs.cell_size),
-                         float(capacity_multiplier))
-    return dataclasses.replace(nbrs, cell_list_fn=fns)
-
-
-def _resize(nbrs, capacity: int, cell_capacity, position):
-    """Rebuild a jax-md list with the given static capacities (host side)."""
-    grown = dataclasses.replace(nbrs, max_occupancy=capacity, cell_list_capacity=cell_capacity,
-                                error=partition.PartitionError(jnp.zeros((), jnp.uint8)))
-    return grown.update(position)

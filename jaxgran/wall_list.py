@@ -19,7 +19,9 @@ the packing code and the references do (:func:`no_wall_list`).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
+from jaxgran.compiler import jit
 from jaxgran.pytrees import pytree_dataclass
 from jaxgran.walls import NUM_WALLS, Walls, wall_gaps
 
@@ -82,10 +84,34 @@ def build_wall_list(position, radius, walls: Walls, skin, capacity: int, needed=
     return wall_list, count > capacity
 
 
+def allocate_wall_lists(positions, radii, against, skin, headroom: float,
+                        room: int = 0) -> list:
+    """Host side: each member's list at ``positions`` against its walls ``against`` (a
+    list of :class:`~jaxgran.walls.Walls`, or of None for no list), all of one capacity:
+    ``headroom`` times the most entries within reach, at least ``room``."""
+    if not any(w is not None for w in against):
+        if room:
+            raise ValueError(f"room for {room} disk-wall slots, but no walls to build the "
+                             "disk-wall list against: pass walls=")
+        return [no_wall_list(x.dtype) for x in positions]
+    if not all(w is not None for w in against):
+        raise ValueError("pass walls for every member or for none: a batch shares one "
+                         "disk-wall list layout")
+    counts = [int(_reach_compiled(x, r, w, skin)[1]) for x, r, w in zip(positions, radii,
+                                                                        against)]
+    slots = max([room, 1] + [int(np.ceil(c * headroom)) for c in counts])
+    return [_build_compiled(x, r, w, skin, slots)[0]
+            for x, r, w in zip(positions, radii, against)]
+
+
 def walls_moved(wall_list: WallList, walls: Walls, skin) -> jnp.ndarray:
     """True when a wall plane stands more than skin / 2 from where the list was built."""
     return jnp.max(jnp.abs(wall_planes(walls) - wall_list.planes)) > 0.5 * skin
 
 
-__all__ = ["WallList", "build_wall_list", "no_wall_list", "wall_planes", "walls_at", "walls_moved",
+# host-side allocation runs these compiled, one program per shape (not op by op)
+_reach_compiled = jit(within_wall_reach)
+_build_compiled = jit(build_wall_list, static_argnums=(4,))
+
+__all__ = ["WallList", "allocate_wall_lists", "build_wall_list", "no_wall_list", "wall_planes", "walls_at", "walls_moved",
            "within_wall_reach"]
