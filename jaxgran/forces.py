@@ -25,6 +25,7 @@ from jaxgran.contact import ContactModel, ContactParams, contact_law, pair_geome
 from jaxgran.contact import wall_geometry
 from jaxgran.particles import Particles
 from jaxgran.stress import love_weber_stress
+from jaxgran.wall_list import wall_planes
 from jaxgran.walls import Walls, wall_gaps, wall_normals, wall_velocities
 
 
@@ -133,7 +134,7 @@ def listed_wall_contacts(model, params, particles, walls, position, velocity,
     entry = jnp.where(valid, slots, 0)
     disk, wall = entry // 4, entry % 4
     x = position[disk]
-    planes = jnp.stack([walls.lo[0], walls.hi[0], walls.lo[1], walls.hi[1]])[wall]
+    planes = wall_planes(walls)[wall]
     coordinate = jnp.where(wall < 2, x[:, 0], x[:, 1])
     gap = jnp.where(wall % 2 == 0, coordinate - planes, planes - coordinate)
     radius = particles.radius[disk]
