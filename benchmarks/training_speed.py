@@ -40,7 +40,11 @@ import os
 import tempfile
 import time
 
-import jax
+from jaxgran.xla_flags import add_cpu_devices  # imports no JAX
+
+add_cpu_devices()  # one XLA:CPU device per core, as the jaxgran command (XLA_FLAGS wins)
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -66,6 +70,9 @@ def configuration(args, method: str) -> jg.Config:
         relax["dt"] = args.dt
     if args.global_damping is not None:
         relax["global_damping"] = args.global_damping
+    for key in ("fire_delay", "fire_ramp"):
+        if getattr(args, key) is not None:
+            relax[key] = getattr(args, key)
     return jg.Config.from_dict(dict(
         run=dict(name=f"speed_{args.regime}", members=args.members, seed=0),
         packing=dict(n=args.n, phi=0.78),
@@ -129,6 +136,8 @@ def main():
                              "fire,damped, or none (LAMMPS alone)")
     parser.add_argument("--dt", type=float, default=None, help="[relax].dt (of the bound)")
     parser.add_argument("--global-damping", type=float, default=None)
+    parser.add_argument("--fire-delay", type=int, default=None, help="[relax].fire_delay")
+    parser.add_argument("--fire-ramp", type=float, default=None, help="[relax].fire_ramp")
     parser.add_argument("--mu", type=float, default=0.1)
     parser.add_argument("--no-lammps", action="store_true")
     parser.add_argument("--json", help="also write the figures to this file")

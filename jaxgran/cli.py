@@ -118,6 +118,10 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     if args.command != "config":  # `config` only prints: no jax import (fast)
+        if "jax" not in sys.modules:  # one XLA:CPU device per core ([run].devices = 0)
+            from jaxgran.xla_flags import add_cpu_devices
+
+            add_cpu_devices()
         import jax
 
         jax.config.update("jax_enable_x64", True)

@@ -28,8 +28,10 @@ class RunSection:
       members: number of configurations trained together (``vmap``ped).
       seed: random seed of member 0; member k uses ``seed + k``.
       precision: ``"float64"`` (default) or ``"float32"``.
-      devices: devices to spread the members over (``jax.sharding``): 1 (default) keeps
-        them on one device, 0 uses as many of ``jax.devices()`` as divide ``members``.
+      devices: devices to spread the members over (``jax.sharding``): 0 (default) uses as
+        many of ``jax.devices()`` as divide ``members`` (the ``jaxgran`` command makes one
+        XLA:CPU device per core), 1 keeps them on one device, k uses at most the first k.
+        A resumed run keeps the count it started with.
       skin: neighbour-list skin in small diameters: pairs whose centres are closer than
         R_i + R_j + ``skin`` are listed, and the list is rebuilt before any disk has moved
         ``skin / 2``. It changes the cost, not the physics (no contact is ever missed); see
@@ -41,7 +43,7 @@ class RunSection:
     members: int = 4
     seed: int = 0
     precision: str = "float64"
-    devices: int = 1
+    devices: int = 0
     skin: float = 0.1
 
     def validate(self):

@@ -12,7 +12,7 @@ from jaxgran.errors import ConfigError, InputError
 
 #: Keys a resumed run may change: they change no number the run computes.
 RESUMABLE = (("protocol", "n_cycles"), ("relax", "allow_large_overlaps"),
-             ("output", "dump_every"))
+             ("output", "dump_every"), ("run", "devices"))
 
 
 def input_digest(config) -> dict:

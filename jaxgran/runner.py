@@ -43,7 +43,7 @@ from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
 from jaxgran.io.dump import TrajectoryDump
 from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
 from jaxgran.runlog import run_log
-from jaxgran.sharding import ensemble_mesh, shard_ensemble, usable_devices
+from jaxgran.sharding import ensemble_mesh, run_devices, shard_ensemble
 
 SAVE_EVERY_S = 300.0
 PRESSURE_NOTES = {"pairs": "P = (sigma_xx + sigma_yy) / 2 of the disk-disk contacts' "
@@ -134,10 +134,10 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
         members = start_members(r.model, r.relaxation, r.protocol, r.protocol_params,
                                 r.system, r.state, 0)
     params = r.protocol_params
-    devices = usable_devices(config.members)
-    if config.run.devices:
-        devices = devices[:1] if config.run.devices == 1 else usable_devices(
-            config.members, jax.devices()[:config.run.devices])
+    devices, note = run_devices(config.members, config.run.devices, None if previous is None
+                                else previous.header.get("devices", 1))
+    if note is not None:
+        warnings.warn(note, RuntimeWarning, stacklevel=3)
     if len(devices) > 1:  # members spread over the devices; each member stays on one
         params, members = shard_ensemble((params, members), ensemble_mesh(devices))
     header["devices"] = len(devices)

@@ -44,6 +44,38 @@ def usable_devices(members: int, devices=None) -> list:
     return devices[:count]
 
 
+def run_devices(members: int, requested: int, recorded: int | None = None,
+                devices=None) -> tuple[list, str | None]:
+    """The devices a training run spreads its members over (``[run].devices``).
+
+    Args:
+      members: the ensemble's size.
+      requested: ``[run].devices``: 1 one device, 0 as many of ``devices`` as divide
+        ``members``, k at most the first k.
+      recorded: the count a resumed run started with (its header's ``devices``). A resume
+        keeps it, whatever ``requested`` says, so that it goes on bit for bit: the roundings
+        of a sharded batch differ from those of one device.
+      devices: default ``jax.devices()``.
+
+    Returns:
+      ``(devices, note)``: ``note`` says why a resume could not keep ``recorded`` (this
+      process has fewer devices), else None.
+    """
+    available = list(jax.devices() if devices is None else devices)
+    if recorded is not None:
+        if recorded <= len(available) and members % recorded == 0:
+            return available[:recorded], None
+        chosen, _ = run_devices(members, requested, None, available)
+        return chosen, (f"this run started on {recorded} devices and resumes on "
+                        f"{len(chosen)} (this process has {len(available)}): its roundings "
+                        f"from here on differ from an uninterrupted run's; on CPU, set "
+                        f"XLA_FLAGS=--xla_force_host_platform_device_count={recorded} "
+                        f"before JAX starts (the jaxgran command does) to keep them")
+    if requested == 1:
+        return available[:1], None
+    return usable_devices(members, available[:requested] if requested else available), None
+
+
 def shard_ensemble(tree, mesh: Mesh):
     """Place every array leaf of a stacked ensemble with its axis 0 split over ``mesh``.
 

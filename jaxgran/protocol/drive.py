@@ -17,6 +17,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import PartitionSpec
 
 from jaxgran.compiler import jit
 from jaxgran import status as st
@@ -24,7 +25,7 @@ from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.protocol.ahead import ChunkPrograms, chunk_programs
-from jaxgran.protocol.inflight import IDLE, Member, init_member, run_chunk
+from jaxgran.protocol.inflight import IDLE, Chunk, Member, init_member, run_chunk
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
 
@@ -37,6 +38,23 @@ CHUNK_ITERATIONS = 4000
 def _compiled_chunk(model, pair_fns, relax_config, protocol):
     return jit(functools.partial(run_chunk, model, pair_fns, method(model, relax_config),
                                  protocol))
+
+
+@functools.lru_cache(maxsize=None)
+def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh):
+    """The chunk of an ensemble spread over ``mesh``: every device runs its own
+    ``while_loop`` over its own members (``shard_map``), so the loop's batch-wide tests
+    (whether to rebuild, whether any member needs the protocol's rarer work, whether the
+    chunk goes on) are each device's own, with no cross-device reduction per iteration.
+    None of them changes what a member computes (:mod:`jaxgran.protocol.inflight`); a
+    device whose members stop early waits at the chunk's end."""
+    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol)
+    spec = PartitionSpec(mesh.axis_names)
+    local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
+                          in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
+                          check_vma=False)
+    return jit(lambda p, m, steps: Chunk(members=local(p, m, steps),
+                                         iteration=jnp.zeros((), jnp.int32)))
 
 
 @functools.lru_cache(maxsize=None)
@@ -159,9 +177,11 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
         seen the chunk, so the finished work can be saved).
       Exception: a protocol's own error (``protocol.error``).
     """
-    fn = _compiled_chunk(model, pair_fns, relax_config, protocol)
-    if not _spread(members):
-        fn = chunk_programs(fn)
+    if _spread(members):
+        fn = _sharded_chunk(model, pair_fns, relax_config, protocol,
+                            members.phase.sharding.mesh)
+    else:
+        fn = chunk_programs(_compiled_chunk(model, pair_fns, relax_config, protocol))
     try:
         return _drive(fn, protocol, pair_fns, relax_config, params, members,
                       jnp.asarray(chunk_iterations, jnp.int32), on_chunk)
