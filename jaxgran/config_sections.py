@@ -244,9 +244,13 @@ class RelaxSection:
         ``jaxgran.checks.MAX_OVERLAP`` (0.05 small diameters), where the Hertz law and the
         time step are no longer to be trusted (false: such a run is refused).
       fire_delay: FIRE's N_delay, the iterations of positive power before its step may
-        grow (and during which it does not shrink).
+        grow (and during which it does not shrink). Default 5 (FIRE 2.0's is 20).
       fire_ramp: FIRE's first step of each relaxation is its largest (``dt``) divided by
-        this; 1 starts at the largest step, with no ramp.
+        this (default 6, FIRE 2.0's); 1 starts at the largest step, with no ramp, which
+        a violent step can drive to a NaN (caught and reported: the loose 2 x 32-disk
+        start at a strain step of 5e-3 that tests/test_bad_input.py runs with the
+        defaults). A delay of 5 against 20 cuts the iterations per relaxation by 9-24 %
+        with the same loops within their errors (docs/performance.md 2b).
       fire_dashpots: whether FIRE's dynamics includes the contact dashpots (true, default).
         False relaxes under the elastic and Coulomb forces only, with ``dt`` a fraction of
         the undamped bound: the same equilibria, a different path. Under heavy damping
@@ -262,7 +266,7 @@ class RelaxSection:
     max_steps: int = 100_000
     global_damping: float = 1.0
     allow_large_overlaps: bool = False
-    fire_delay: int = 20
+    fire_delay: int = 5
     fire_ramp: float = 6.0
     fire_dashpots: bool = True
 

@@ -33,7 +33,9 @@ class FireConfig:
     Attributes:
       dt_start, dt_max, dt_min: initial, largest and smallest step. ``dt_max`` must respect
         the Verlet bound (:func:`jaxgran.integrate.critical_time_step`); the engine checks.
-      n_delay: steps with positive power before the step may grow.
+      n_delay: steps with positive power before the step may grow (20, FIRE 2.0's, for
+        a direct construction and the packings' overlap removal; a training run takes
+        ``[relax].fire_delay``, default 5, through :func:`jaxgran.build.build`).
       f_inc, f_dec: growth and shrink factors of the step.
       alpha_start, f_alpha: initial mixing and its decay factor.
       n_negative_max: consecutive negative-power steps tolerated before giving up.
