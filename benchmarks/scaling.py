@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+from jaxgran.xla_flags import add_cpu_devices  # imports no JAX
+
+add_cpu_devices()  # one XLA:CPU device per core, as the jaxgran command (XLA_FLAGS wins)
 
 import argparse  # noqa: E402
 import json  # noqa: E402

@@ -21,9 +21,9 @@ names ``xla_backend_extra_options`` or ``xla_cpu_use_fusion_emitters`` is left a
 
 The command line also makes one XLA:CPU device of every core the process may use
 (:func:`add_cpu_devices`), so that ``[run].devices = 0`` (the default) spreads an
-ensemble's members over the cores: on the 2-core machine the damped regime's trained cycles
-of 10 x 256 disks took 33.7 s on two devices against 48.0 s on one with two threads
-(docs/performance.md 2b). A library user who wants that sets the same ``XLA_FLAGS`` before
+ensemble's members over the cores (each device runs its own chunk loop,
+:func:`jaxgran.protocol.drive.drive`): on the 2-core machine the main job trained in 25 s
+on two devices against 38 s on one with two threads (docs/performance.md 5). A library user who wants that sets the same ``XLA_FLAGS`` before
 starting JAX. This module imports nothing from JAX.
 """
 

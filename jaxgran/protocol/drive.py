@@ -53,6 +53,7 @@ def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh):
     local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
                           in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
                           check_vma=False)
+    # each device counts its own iterations; the host reads only the members
     return jit(lambda p, m, steps: Chunk(members=local(p, m, steps),
                                          iteration=jnp.zeros((), jnp.int32)))
 
