@@ -12,6 +12,10 @@ def test_batch_sizes_are_the_powers_of_two_below_the_ensemble():
     assert batch_sizes(8) == [4, 2, 1]
     assert batch_sizes(2) == [1]
     assert batch_sizes(1) == []
+    # ten members on two devices: two times the powers of two below five
+    assert batch_sizes(10, 2) == [8, 4, 2]
+    assert batch_sizes(4, 2) == [2]
+    assert batch_sizes(2, 2) == []
 
 
 def _chunk(params, members, steps):

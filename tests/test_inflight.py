@@ -238,3 +238,29 @@ def test_the_running_batch_is_the_going_members_padded_to_a_power_of_two():
     assert running_batch(protocol, jnp.zeros(10), members).tolist() == [1, 3]
     members.phase = jnp.asarray(np.where(np.arange(10) < 9, RELAX, IDLE))
     assert running_batch(protocol, jnp.zeros(10), members) is None  # 9 going: all ten
+
+
+def test_a_sharded_ensemble_shrinks_by_the_same_power_of_two_on_every_device():
+    from types import SimpleNamespace
+
+    from jaxgran.protocol.drive import running_batch
+    from jaxgran.protocol.inflight import IDLE, RELAX
+
+    class Spread:  # the members' leaves on two devices (what running_batch looks at)
+        device_set = {"cpu:0", "cpu:1"}
+
+    class Phase(np.ndarray):
+        sharding = Spread()
+
+    protocol = SimpleNamespace(active=lambda params, c: c < 0)
+    going = [0, 1, 2, 6, 7]
+    phase = np.where(np.isin(np.arange(10), going), RELAX, IDLE).view(Phase)
+    members = SimpleNamespace(phase=phase, pstate=jnp.zeros(10), error=jnp.zeros(10, jnp.int32))
+    keep = running_batch(protocol, jnp.zeros(10), members)
+    # five going over two devices: four a device (a power of two), the going dealt in turn
+    # (0, 2, 7 | 1, 6) and each block topped up with finished members
+    assert keep.tolist() == [0, 2, 7, 3, 1, 6, 4, 5]
+    members.phase = np.where(np.isin(np.arange(10), [6]), RELAX, IDLE).view(Phase)
+    assert running_batch(protocol, jnp.zeros(10), members).tolist() == [6, 0]
+    members.phase = np.where(np.arange(10) < 9, RELAX, IDLE).view(Phase)
+    assert running_batch(protocol, jnp.zeros(10), members) is None  # 5 a device: all

@@ -43,7 +43,14 @@ def test_two_cpu_devices_give_the_results_of_one():
     # The runner, [run].devices = 0 (both devices) against 1: the same steps, relaxation
     # iterations and contacts; the loop areas to round-off (P comes from the stress sums).
     assert verdict["runner_devices"] == [1, 2]
+    # both shrank the batch as members finished: 4, 2, 1 on one device; 4 and 2 (one
+    # member a device) on two
+    assert verdict["runner_widths"] == [[1, 2, 4], [2, 4]]
     assert verdict["runner_rows_equal"]
+    # every row field bit for bit but the Love-Weber stress (its reductions are split by
+    # batch size), which agrees to round-off
+    assert set(verdict["runner_differing"]) <= {"stress"}
+    assert verdict["runner_stress_difference"] < 1e-12
     one, two = (np.array(a) for a in verdict["runner_area"])
     assert np.all(one > 0)
     np.testing.assert_allclose(two, one, rtol=1e-10)

@@ -26,15 +26,20 @@ class ChunkPrograms:
 
     One instance per chunk function (:func:`chunk_programs`), so that what it compiled
     serves every later run of the process, as ``jit``'s own cache does. A call at batch
-    size B schedules the powers of two below B (:func:`batch_sizes`) for the same shapes
+    size B schedules the sizes below B (:func:`batch_sizes`) for the same shapes
     otherwise, unless ``jit`` has already run them.
 
     Args:
       fn: the ``jit`` chunk function; its first two arguments have a leading member axis.
+      sharding: for a chunk of an ensemble spread over several devices, the sharding of
+        its member axis (a ``NamedSharding``): the sizes are then the device count times
+        a power of two, and the programs are compiled for arguments placed that way.
     """
 
-    def __init__(self, fn):
+    def __init__(self, fn, sharding=None):
         self._fn = fn
+        self._sharding = sharding
+        self._blocks = 1 if sharding is None else len(sharding.device_set)
         self._lock = threading.Lock()
         self._programs: dict = {}
         self._by_jit: set = set()
@@ -57,8 +62,9 @@ class ChunkPrograms:
         return self._fn(params, members, steps)
 
     def _schedule(self, params, members, steps):
-        for k in batch_sizes(_size(members)):
-            spec_params, spec_members = _resized(params, k), _resized(members, k)
+        for k in batch_sizes(_size(members), self._blocks):
+            spec_params = _resized(params, k, self._sharding)
+            spec_members = _resized(members, k, self._sharding)
             key = _signature(spec_params, spec_members)
             with self._lock:
                 if key in self._programs or key in self._by_jit:
@@ -78,25 +84,28 @@ class ChunkPrograms:
 
 
 @functools.lru_cache(maxsize=None)
-def chunk_programs(fn) -> ChunkPrograms:
-    """The :class:`ChunkPrograms` of a chunk function (one per process)."""
-    return ChunkPrograms(fn)
+def chunk_programs(fn, sharding=None) -> ChunkPrograms:
+    """The :class:`ChunkPrograms` of a chunk function (one per process and sharding)."""
+    return ChunkPrograms(fn, sharding)
 
 
-def batch_sizes(size: int) -> list[int]:
-    """The powers of two below ``size``, largest first: the batches a run of ``size``
-    members may shrink to (:func:`jaxgran.protocol.drive.running_batch`)."""
-    return [1 << j for j in reversed(range(max(size - 1, 0).bit_length())) if 1 << j < size]
+def batch_sizes(size: int, blocks: int = 1) -> list[int]:
+    """The batches a run of ``size`` members spread over ``blocks`` devices may shrink to
+    (:func:`jaxgran.protocol.drive.running_batch`), largest first: ``blocks`` times each
+    power of two below ``size / blocks``."""
+    per = size // blocks
+    return [blocks << j for j in reversed(range(max(per - 1, 0).bit_length())) if 1 << j < per]
 
 
 def _size(tree) -> int:
     return jax.tree_util.tree_leaves(tree)[0].shape[0]
 
 
-def _resized(tree, k: int):
-    """Abstract arguments of ``tree`` with its leading (member) axis ``k`` long."""
+def _resized(tree, k: int, sharding=None):
+    """Abstract arguments of ``tree`` with its leading (member) axis ``k`` long (placed
+    with ``sharding`` if given)."""
     return jax.tree_util.tree_map(
-        lambda a: jax.ShapeDtypeStruct((k,) + tuple(a.shape[1:]), a.dtype,
+        lambda a: jax.ShapeDtypeStruct((k,) + tuple(a.shape[1:]), a.dtype, sharding=sharding,
                                        weak_type=getattr(a, "weak_type", False)), tree)
 
 

@@ -157,9 +157,11 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
     batch: each chunk runs on the members still going, padded with finished ones to the
     next power of two (at most the ensemble's size), so a long run does not pay full-batch
     force evaluations for its slowest member's tail and compiles at most a few batch
-    sizes (the smaller ones ahead, in a background thread: :mod:`jaxgran.protocol.ahead`). Which members run is a function of the members alone, so a run resumed from a
-    checkpoint (always of every member) takes the same batches. An ensemble spread over
-    several devices keeps its batch whole.
+    sizes (the smaller ones ahead, in a background thread: :mod:`jaxgran.protocol.ahead`).
+    An ensemble spread over several devices shrinks the same way, the same power of two
+    on every device, with the going members shared out evenly (:func:`running_batch`).
+    Which members run is a function of the members alone, so a run resumed from a
+    checkpoint (always of every member) takes the same batches.
 
     Args:
       model, pair_fns, relax_config: contact law, pair lists, relaxation method.
@@ -179,8 +181,9 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
       Exception: a protocol's own error (``protocol.error``).
     """
     if _spread(members):
-        fn = _sharded_chunk(model, pair_fns, relax_config, protocol,
-                            members.phase.sharding.mesh)
+        fn = chunk_programs(_sharded_chunk(model, pair_fns, relax_config, protocol,
+                                           members.phase.sharding.mesh),
+                            _tree_sharding(members))
     else:
         fn = chunk_programs(_compiled_chunk(model, pair_fns, relax_config, protocol))
     try:
@@ -214,50 +217,90 @@ def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chun
 
 
 def running_batch(protocol, params, members: Member):
-    """The members the next chunk runs (sorted indices), or None for all of them.
+    """The members the next chunk runs (indices), or None for all of them.
 
     Those still going (not idle, or idle with a protocol that wakes them) and, to make a
-    power of two (capped at the ensemble's size), the first finished ones. None when that
-    is every member, or when the members are spread over several devices."""
+    power of two (capped at the ensemble's size), the first finished ones; sorted. An
+    ensemble spread over D devices runs D blocks of a power of two each (capped at its
+    members per device): the going members dealt round the blocks in turn, so no device
+    holds more than one more of them than another, each block padded with finished ones.
+    None when that is every member."""
     phase = np.asarray(members.phase)
     size = phase.shape[0]
-    if _spread(members):
-        return None
+    blocks = _device_count(members)
     wakes = np.asarray(jax.vmap(protocol.active)(params, members.pstate))
     going = (phase != IDLE) | (wakes & (np.asarray(members.error) == NO_ERROR))
     count = int(going.sum())
-    width = min(size, 1 << max(count - 1, 0).bit_length())
-    if count == 0 or width == size:
+    per_block = -(-count // blocks)
+    width = min(size // blocks, 1 << max(per_block - 1, 0).bit_length())
+    if count == 0 or width * blocks == size:
         return None
-    done = np.flatnonzero(~going)
-    return np.sort(np.concatenate([np.flatnonzero(going), done[:width - count]]))
+    on, done = np.flatnonzero(going), list(np.flatnonzero(~going))
+    keep = []
+    for b in range(blocks):
+        block = list(on[b::blocks])
+        keep += block + [done.pop(0) for _ in range(width - len(block))]
+    return np.asarray(keep) if blocks > 1 else np.sort(keep)
 
 
 def _spread(members: Member) -> bool:
-    """Whether the members lie on several devices (their batch is kept whole)."""
+    """Whether the members lie on several devices."""
+    return _device_count(members) > 1
+
+
+def _device_count(members: Member) -> int:
     sharding = getattr(members.phase, "sharding", None)
-    return sharding is not None and len(sharding.device_set) > 1
+    return 1 if sharding is None else len(sharding.device_set)
 
 
 def _take(tree, keep):
-    """Rows ``keep`` of every leaf; the tree itself for ``keep`` None (the whole batch)."""
-    return tree if keep is None else _take_compiled(tree, jnp.asarray(keep))
+    """Rows ``keep`` of every leaf; the tree itself for ``keep`` None (the whole batch). A
+    sharded tree's rows stay split over its mesh the same way."""
+    if keep is None:
+        return tree
+    sharding = _tree_sharding(tree)
+    if sharding is None:
+        return _take_compiled(tree, jnp.asarray(keep))
+    return _take_sharded(sharding)(tree, jnp.asarray(keep))
+
+
+def _tree_sharding(tree):
+    """The ``NamedSharding`` of a tree spread over several devices, else None."""
+    leaf = jax.tree_util.tree_leaves(tree)[0]
+    sharding = getattr(leaf, "sharding", None)
+    if sharding is None or len(sharding.device_set) < 2:
+        return None
+    return sharding
 
 
 # Gathers and scatters of whole member trees, compiled once per batch size instead of op
 # by op (about 1 700 eager ops a chunk, 14 s of a cold 10 x 256 cycle 1); no arithmetic,
 # so the same bits.
-@jit
-def _take_compiled(tree, keep):
+def _take_rows(tree, keep):
     return jax.tree_util.tree_map(lambda a: a[keep], tree)
 
 
-@jit
-def _put_compiled(members, keep, sub):
+_take_compiled = jit(_take_rows)
+
+
+@functools.lru_cache(maxsize=None)
+def _take_sharded(sharding):
+    return jit(_take_rows, out_shardings=sharding)
+
+
+def _put_rows(members, keep, sub):
     merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
     out = jnp.ones(members.phase.shape[0], bool).at[keep].set(False)
     return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
                    turn_count=jnp.where(out, 0, merged.turn_count))
+
+
+_put_compiled = jit(_put_rows)
+
+
+@functools.lru_cache(maxsize=None)
+def _put_sharded(sharding):
+    return jit(_put_rows, out_shardings=sharding)
 
 
 def _put(members: Member, keep, sub: Member) -> Member:
@@ -265,7 +308,10 @@ def _put(members: Member, keep, sub: Member) -> Member:
     recorded nothing in this chunk); ``sub`` itself for ``keep`` None."""
     if keep is None:
         return sub
-    return _put_compiled(members, jnp.asarray(keep), sub)
+    sharding = _tree_sharding(members)
+    if sharding is None:
+        return _put_compiled(members, jnp.asarray(keep), sub)
+    return _put_sharded(sharding)(members, jnp.asarray(keep), sub)
 
 
 def _raise_errors(protocol, params, members: Member, relax_config):

@@ -15,6 +15,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
+from jaxgran.protocol import drive  # noqa: E402
 from jaxgran.pytrees import replace  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.relax import relax_batch  # noqa: E402
@@ -52,17 +53,36 @@ def main():
     leaves_two = jax.tree_util.tree_leaves(two)
     differing = [k for k, (a, b) in enumerate(zip(leaves_one, leaves_two))
                  if not np.array_equal(np.asarray(a), np.asarray(b))]
-    # The training runner with [run].devices = 0 (both devices) against 1.
+    # The training runner with [run].devices = 0 (both devices) against 1, in short
+    # chunks so that the batch shrinks as members finish (on two devices: one per device).
     cfg = jg.Config.from_dict(dict(
-        run=dict(name="sharded", members=2, seed=0), packing=dict(n=64, phi=0.75),
+        run=dict(name="sharded", members=4, seed=0), packing=dict(n=64, phi=0.75),
         protocol=dict(p_max=2.0, strain_step=1e-3, n_cycles=1),
         output=dict(snapshots=False, figures=False)))
-    runs = [jg.run(cfg.replace(run={"devices": d}), None, progress=False) for d in (1, 0)]
+    widths, running_batch = [], drive.running_batch
+
+    def recorded(*args):
+        keep = running_batch(*args)
+        widths[-1].add(MEMBERS if keep is None else len(keep))
+        return keep
+
+    drive.running_batch = recorded
+    runs = []
+    for d in (1, 0):
+        widths.append(set())
+        runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
+                           chunk_iterations=200))
     print(json.dumps(dict(
         runner_devices=[r.header["devices"] for r in runs],
+        runner_widths=[sorted(w) for w in widths],
         runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
         runner_rows_equal=all(np.array_equal(runs[0].rows[k], runs[1].rows[k])
-                              for k in ("phi", "iterations", "contacts", "cycle", "leg")),
+                              for k in ("phi", "iterations", "contacts", "cycle", "leg",
+                                        "pressure", "slip", "status")),
+        runner_stress_difference=float(np.max(np.abs(runs[0].rows["stress"] - runs[1].rows["stress"]))
+                                       / np.max(np.abs(runs[0].rows["stress"]))),
+        runner_differing=[k for k in runs[0].rows
+                          if not np.array_equal(runs[0].rows[k], runs[1].rows[k])],
         devices=len(jax.devices()), placed_on=len(placed), leaves=len(leaves_one),
         differing=[paths[k] for k in differing],
         relative_difference=[float(np.max(np.abs(np.asarray(leaves_one[k]) - np.asarray(leaves_two[k])))
