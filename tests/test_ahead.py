@@ -26,26 +26,35 @@ def _chunk(params, members, steps):
     return {"x": x, "n": members["n"] + 1}
 
 
+def _on_rows(params, members, keep, steps):
+    """The stand-in chunk on rows ``keep``; the other rows carried through."""
+    sub = _chunk({"k": params["k"][keep]}, {k: v[keep] for k, v in members.items()}, steps)
+    return {k: members[k].at[keep].set(sub[k]) for k in members}
+
+
 def test_a_smaller_batch_runs_the_program_compiled_ahead_with_the_same_bits():
-    fn = jit(_chunk)
-    programs = ChunkPrograms(fn)
+    fn, on_rows = jit(_chunk), jit(_on_rows)
+    programs = ChunkPrograms(fn, on_rows)
     rng = np.random.default_rng(0)
     params = {"k": jnp.asarray(rng.uniform(0.5, 1.5, 4))}
     members = {"x": jnp.asarray(rng.normal(size=(4, 7))), "n": jnp.zeros(4, jnp.int32)}
     steps = jnp.asarray(3, jnp.int32)
-    full = programs(params, members, steps)  # schedules sizes 2 and 1
+    full = programs(params, members, None, steps)  # schedules sizes 2 and 1
     assert programs.ahead_calls == 0
     np.testing.assert_array_equal(np.asarray(full["x"]), np.asarray(fn(params, members, steps)["x"]))
-    for k in (2, 1):
-        sub_params = {"k": params["k"][:k]}
-        sub = {"x": members["x"][:k], "n": members["n"][:k]}
-        got = programs(sub_params, sub, steps)
-        np.testing.assert_array_equal(np.asarray(got["x"]),
-                                      np.asarray(fn(sub_params, sub, steps)["x"]))
-        np.testing.assert_array_equal(np.asarray(got["n"]), np.ones(k))
+    for keep in ([3, 1], [2]):
+        got = programs(params, members, np.array(keep), steps)
+        want = on_rows(params, members, jnp.asarray(keep, jnp.int32), steps)
+        np.testing.assert_array_equal(np.asarray(got["x"]), np.asarray(want["x"]))
+        # the rows kept ran, the others came back as they went in
+        np.testing.assert_array_equal(np.asarray(got["n"]), np.isin(np.arange(4), keep))
+        np.testing.assert_array_equal(np.asarray(got["x"])[keep],
+                                      np.asarray(fn({"k": params["k"][np.array(keep)]},
+                                                    {k: v[np.array(keep)] for k, v in members.items()},
+                                                    steps)["x"]))
     assert programs.ahead_calls == 2
     # another shape (a regrown buffer) is not one compiled ahead: the jit path runs it
-    wider = {"x": jnp.zeros((2, 9)), "n": jnp.zeros(2, jnp.int32)}
-    programs({"k": params["k"][:2]}, wider, steps)
+    wider = {"x": jnp.zeros((4, 9)), "n": jnp.zeros(4, jnp.int32)}
+    programs(params, wider, np.array([0, 1]), steps)
     assert programs.ahead_calls == 2
     programs.cancel_pending()

@@ -54,6 +54,9 @@ def test_two_cpu_devices_give_the_results_of_one():
     one, two = (np.array(a) for a in verdict["runner_area"])
     assert np.all(one > 0)
     np.testing.assert_allclose(two, one, rtol=1e-10)
+    # a memory readout (training then the readout leg) on both devices against one
+    assert verdict["readout_devices"] == [1, 2]
+    assert set(verdict["readout_differing"]) <= {"stress"}
 
 
 def test_shard_ensemble_places_members_and_refuses_uneven_splits():

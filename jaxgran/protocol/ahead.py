@@ -2,7 +2,8 @@
 
 The driver (:func:`jaxgran.protocol.drive.drive`) runs each chunk on the members still
 going, padded to a power of two, so an ensemble of 10 runs batches of 10, 8, 4, 2 and 1
-member as its members finish, and each size is its own program. Compiled on demand, each
+member as its members finish, and each size is its own program (which takes the running
+members' rows, runs the chunk on them and puts them back). Compiled on demand, each
 costs the run a pause of 4-5 s at 10 x 256 disks (docs/performance.md, section 2b),
 about a quarter of a cold cycle 1. :class:`ChunkPrograms` compiles the smaller sizes in
 one background thread while the chunks run, on whatever share of the cores the chunks
@@ -15,39 +16,58 @@ lowering with the same compiler options, so the bits are the same either way.
 from __future__ import annotations
 
 import concurrent.futures
-import functools
+import os
 import threading
 
 import jax
+import jax.numpy as jnp
+from jax.sharding import NamedSharding, PartitionSpec
 
 
 class ChunkPrograms:
-    """``fn(params, members, steps)`` that also compiles ``fn`` ahead for smaller batches.
+    """The chunk of a run, on all of its members or on some of them, compiled ahead.
 
-    One instance per chunk function (:func:`chunk_programs`), so that what it compiled
-    serves every later run of the process, as ``jit``'s own cache does. A call at batch
-    size B schedules the sizes below B (:func:`batch_sizes`) for the same shapes
-    otherwise, unless ``jit`` has already run them.
+    ``programs(params, members, keep, steps)`` runs the chunk on every member for ``keep``
+    None (``whole``), else on rows ``keep`` only (``subset``: the others are carried
+    through). The first call schedules ``subset`` for every batch size the run may shrink
+    to (:func:`batch_sizes`) in one background thread, for the same shapes otherwise; a
+    later call at one of those sizes runs that program (waiting for it if it is still
+    being compiled), and a call no program was scheduled for (say, after a regrown pair
+    list) runs the ``jit`` function and schedules the sizes below it. The thread runs at
+    the lowest CPU priority (where the OS allows), so the compilations take the cores
+    only when the chunks leave them idle. A program is the same lowering with the same
+    compiler options either way, so the bits are the same.
 
     Args:
-      fn: the ``jit`` chunk function; its first two arguments have a leading member axis.
-      sharding: for a chunk of an ensemble spread over several devices, the sharding of
-        its member axis (a ``NamedSharding``): the sizes are then the device count times
-        a power of two, and the programs are compiled for arguments placed that way.
+      whole: ``jit`` function ``whole(params, members, steps)``; the first two arguments
+        with a leading member axis.
+      subset: ``jit`` function ``subset(params, members, keep, steps)``, ``keep`` a vector
+        of member indices.
+      sharding: for an ensemble spread over several devices, the sharding of its member
+        axis (a ``NamedSharding``): the sizes are then the device count times a power of
+        two, and the programs are compiled for arguments placed that way.
     """
 
-    def __init__(self, fn, sharding=None):
-        self._fn = fn
+    def __init__(self, whole, subset, sharding=None):
+        self._whole, self._subset = whole, subset
         self._sharding = sharding
         self._blocks = 1 if sharding is None else len(sharding.device_set)
+        self._keep_sharding = None if sharding is None else \
+            NamedSharding(sharding.mesh, PartitionSpec())
         self._lock = threading.Lock()
         self._programs: dict = {}
         self._by_jit: set = set()
         self._pool = None
         self.ahead_calls = 0  # chunks that ran a program compiled ahead (for tests)
 
-    def __call__(self, params, members, steps):
-        key = _signature(params, members)
+    def __call__(self, params, members, keep, steps):
+        if keep is None:
+            self._schedule(params, members, steps, _size(members))
+            return self._whole(params, members, steps)
+        keep = jnp.asarray(keep, jnp.int32)
+        if self._keep_sharding is not None:
+            keep = jax.device_put(keep, self._keep_sharding)
+        key = _signature(params, members, keep)
         with self._lock:
             future = self._programs.get(key)
             if future is not None and future.cancelled():
@@ -55,25 +75,29 @@ class ChunkPrograms:
                 future = None
         if future is not None:
             self.ahead_calls += 1
-            return future.result()(params, members, steps)
-        self._schedule(params, members, steps)  # the smaller sizes compile meanwhile
+            return future.result()(params, members, keep, steps)
+        self._schedule(params, members, steps, keep.shape[0])
         with self._lock:
             self._by_jit.add(key)
-        return self._fn(params, members, steps)
+        return self._subset(params, members, keep, steps)
 
-    def _schedule(self, params, members, steps):
+    def _schedule(self, params, members, steps, below: int):
+        spec_params, spec_members = _specs(params), _specs(members)
         for k in batch_sizes(_size(members), self._blocks):
-            spec_params = _resized(params, k, self._sharding)
-            spec_members = _resized(members, k, self._sharding)
-            key = _signature(spec_params, spec_members)
+            if k >= below:
+                continue
+            spec_keep = jax.ShapeDtypeStruct((k,), jnp.int32, sharding=self._keep_sharding)
+            key = _signature(spec_params, spec_members, spec_keep)
             with self._lock:
                 if key in self._programs or key in self._by_jit:
                     continue
                 if self._pool is None:
                     self._pool = concurrent.futures.ThreadPoolExecutor(
-                        max_workers=1, thread_name_prefix="jaxgran-compile")
+                        max_workers=1, thread_name_prefix="jaxgran-compile",
+                        initializer=_lowest_priority)
                 self._programs[key] = self._pool.submit(
-                    lambda p=spec_params, m=spec_members: self._fn.lower(p, m, steps).compile())
+                    lambda p=spec_params, m=spec_members, q=spec_keep:
+                    self._subset.lower(p, m, q, steps).compile())
 
     def cancel_pending(self):
         """Drop what is not started yet (a run that has ended: nothing waits at exit)."""
@@ -83,10 +107,12 @@ class ChunkPrograms:
                     del self._programs[key]
 
 
-@functools.lru_cache(maxsize=None)
-def chunk_programs(fn, sharding=None) -> ChunkPrograms:
-    """The :class:`ChunkPrograms` of a chunk function (one per process and sharding)."""
-    return ChunkPrograms(fn, sharding)
+def _lowest_priority():
+    """Give the calling thread the lowest CPU priority (Linux: a thread's own nice)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    except (AttributeError, OSError):  # not Linux, or not allowed: normal priority
+        pass
 
 
 def batch_sizes(size: int, blocks: int = 1) -> list[int]:
@@ -101,12 +127,16 @@ def _size(tree) -> int:
     return jax.tree_util.tree_leaves(tree)[0].shape[0]
 
 
-def _resized(tree, k: int, sharding=None):
-    """Abstract arguments of ``tree`` with its leading (member) axis ``k`` long (placed
-    with ``sharding`` if given)."""
-    return jax.tree_util.tree_map(
-        lambda a: jax.ShapeDtypeStruct((k,) + tuple(a.shape[1:]), a.dtype, sharding=sharding,
-                                       weak_type=getattr(a, "weak_type", False)), tree)
+def _specs(tree):
+    """Abstract arguments of ``tree``: its leaves' shapes, types and (multi-device)
+    placements."""
+    def spec(a):
+        sharding = getattr(a, "sharding", None)
+        if sharding is not None and len(sharding.device_set) < 2:
+            sharding = None
+        return jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding,
+                                    weak_type=getattr(a, "weak_type", False))
+    return jax.tree_util.tree_map(spec, tree)
 
 
 def _signature(*trees):

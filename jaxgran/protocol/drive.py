@@ -17,14 +17,14 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import PartitionSpec
+from jax.sharding import NamedSharding, PartitionSpec
 
 from jaxgran.compiler import jit
 from jaxgran import status as st
 from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
-from jaxgran.protocol.ahead import ChunkPrograms, chunk_programs
+from jaxgran.protocol.ahead import ChunkPrograms
 from jaxgran.protocol.inflight import IDLE, Chunk, Member, init_member, run_chunk
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
@@ -35,13 +35,13 @@ CHUNK_ITERATIONS = 4000
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled_chunk(model, pair_fns, relax_config, protocol):
-    return jit(functools.partial(run_chunk, model, pair_fns, method(model, relax_config),
-                                 protocol))
+def _compiled_chunk(model, pair_fns, relax_config, protocol) -> ChunkPrograms:
+    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol)
+    return ChunkPrograms(jit(run), jit(_on_rows(run)))
 
 
 @functools.lru_cache(maxsize=None)
-def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh):
+def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh) -> ChunkPrograms:
     """The chunk of an ensemble spread over ``mesh``: every device runs its own
     ``while_loop`` over its own members (``shard_map``), so the loop's batch-wide tests
     (whether to rebuild, whether any member needs the protocol's rarer work, whether the
@@ -53,9 +53,37 @@ def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh):
     local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
                           in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
                           check_vma=False)
-    # each device counts its own iterations; the host reads only the members
-    return jit(lambda p, m, steps: Chunk(members=local(p, m, steps),
-                                         iteration=jnp.zeros((), jnp.int32)))
+
+    def whole(p, m, steps):  # each device counts its own iterations; the host reads only
+        return Chunk(members=local(p, m, steps), iteration=jnp.zeros((), jnp.int32))
+
+    sharding = NamedSharding(mesh, spec)
+    return ChunkPrograms(jit(whole), jit(_on_rows(whole, sharding)), sharding)
+
+
+def _on_rows(run, sharding=None):
+    """``run`` on rows ``keep`` of the params and members only (in one program with the
+    chunk: no gather or scatter of the member trees of its own); the other members come
+    back as they went in, their row and turn buffers emptied (they recorded nothing), and
+    split over the devices of ``sharding`` as they came if given."""
+    def on_rows(params, members, keep, steps):
+        chunk = run(_take_rows(params, keep), _take_rows(members, keep), steps)
+        out = _put_rows(members, keep, chunk.members)
+        if sharding is not None:
+            out = jax.lax.with_sharding_constraint(out, sharding)
+        return replace(chunk, members=out)
+    return on_rows
+
+
+def _take_rows(tree, keep):
+    return jax.tree_util.tree_map(lambda a: a[keep], tree)
+
+
+def _put_rows(members, keep, sub):
+    merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
+    out = jnp.ones(members.phase.shape[0], bool).at[keep].set(False)
+    return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
+                   turn_count=jnp.where(out, 0, merged.turn_count))
 
 
 @functools.lru_cache(maxsize=None)
@@ -181,34 +209,28 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
       Exception: a protocol's own error (``protocol.error``).
     """
     if _spread(members):
-        fn = chunk_programs(_sharded_chunk(model, pair_fns, relax_config, protocol,
-                                           members.phase.sharding.mesh),
-                            _tree_sharding(members))
+        fn = _sharded_chunk(model, pair_fns, relax_config, protocol,
+                            members.phase.sharding.mesh)
     else:
-        fn = chunk_programs(_compiled_chunk(model, pair_fns, relax_config, protocol))
+        fn = _compiled_chunk(model, pair_fns, relax_config, protocol)
     try:
         return _drive(fn, protocol, pair_fns, relax_config, params, members,
                       jnp.asarray(chunk_iterations, jnp.int32), on_chunk)
     finally:
-        if isinstance(fn, ChunkPrograms):
-            fn.cancel_pending()
+        fn.cancel_pending()
 
 
 def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chunk):
     radius = np.asarray(members.system.particles.radius)
     while True:
         keep = running_batch(protocol, params, members)
-        sub_params = _take(params, keep)
         # an overflow regrows every member's lists (one capacity for the batch)
-        chunk = with_room(lambda m: fn(sub_params, _take(m, keep), steps), members,
+        chunk = with_room(lambda m: fn(params, m, keep, steps), members,
                           overflowed=_overflowed,
                           regrow=lambda m, c: regrow_members(pair_fns, m, c.members),
                           what="the training run")
-        members = _put(members, keep, chunk.members)
-        record = read_chunk(chunk.members, radius if keep is None else radius[keep])
-        if keep is not None:
-            record.rows["member"] = keep[record.rows["member"]]
-            record.turns = [(int(keep[t[0]]),) + tuple(t[1:]) for t in record.turns]
+        members = chunk.members
+        record = read_chunk(members, radius)  # the members left out recorded nothing
         if on_chunk is not None:
             on_chunk(members, record)
         _raise_errors(protocol, params, members, relax_config)
@@ -251,67 +273,6 @@ def _spread(members: Member) -> bool:
 def _device_count(members: Member) -> int:
     sharding = getattr(members.phase, "sharding", None)
     return 1 if sharding is None else len(sharding.device_set)
-
-
-def _take(tree, keep):
-    """Rows ``keep`` of every leaf; the tree itself for ``keep`` None (the whole batch). A
-    sharded tree's rows stay split over its mesh the same way."""
-    if keep is None:
-        return tree
-    sharding = _tree_sharding(tree)
-    if sharding is None:
-        return _take_compiled(tree, jnp.asarray(keep))
-    return _take_sharded(sharding)(tree, jnp.asarray(keep))
-
-
-def _tree_sharding(tree):
-    """The ``NamedSharding`` of a tree spread over several devices, else None."""
-    leaf = jax.tree_util.tree_leaves(tree)[0]
-    sharding = getattr(leaf, "sharding", None)
-    if sharding is None or len(sharding.device_set) < 2:
-        return None
-    return sharding
-
-
-# Gathers and scatters of whole member trees, compiled once per batch size instead of op
-# by op (about 1 700 eager ops a chunk, 14 s of a cold 10 x 256 cycle 1); no arithmetic,
-# so the same bits.
-def _take_rows(tree, keep):
-    return jax.tree_util.tree_map(lambda a: a[keep], tree)
-
-
-_take_compiled = jit(_take_rows)
-
-
-@functools.lru_cache(maxsize=None)
-def _take_sharded(sharding):
-    return jit(_take_rows, out_shardings=sharding)
-
-
-def _put_rows(members, keep, sub):
-    merged = jax.tree_util.tree_map(lambda a, b: a.at[keep].set(b), members, sub)
-    out = jnp.ones(members.phase.shape[0], bool).at[keep].set(False)
-    return replace(merged, row_count=jnp.where(out, 0, merged.row_count),
-                   turn_count=jnp.where(out, 0, merged.turn_count))
-
-
-_put_compiled = jit(_put_rows)
-
-
-@functools.lru_cache(maxsize=None)
-def _put_sharded(sharding):
-    return jit(_put_rows, out_shardings=sharding)
-
-
-def _put(members: Member, keep, sub: Member) -> Member:
-    """``members`` with rows ``keep`` replaced by ``sub``; the others' buffers emptied (they
-    recorded nothing in this chunk); ``sub`` itself for ``keep`` None."""
-    if keep is None:
-        return sub
-    sharding = _tree_sharding(members)
-    if sharding is None:
-        return _put_compiled(members, jnp.asarray(keep), sub)
-    return _put_sharded(sharding)(members, jnp.asarray(keep), sub)
 
 
 def _raise_errors(protocol, params, members: Member, relax_config):

@@ -29,6 +29,7 @@ from jaxgran.engine import check_relax_config
 from jaxgran.protocol.cycle import ROW_KEYS
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, drive, start_members
 from jaxgran.protocol.readout import READOUT
+from jaxgran.sharding import ensemble_mesh, run_devices, shard_ensemble
 from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
 
 
@@ -89,6 +90,9 @@ def run_readout(config: Config, out=None, *, progress: bool = True, stream=None,
     member_n = np.asarray(params.training.n_cycles, np.int64)
     packings = r.packings[::len(after)]
     members = start_members(r.model, r.relaxation, protocol, params, r.system, r.state, 0)
+    devices, _ = run_devices(member_n.size, config.run.devices)  # a readout never resumes
+    if len(devices) > 1:  # members spread over the devices, as a training run's
+        params, members = shard_ensemble((params, members), ensemble_mesh(devices))
     recorder = ReadoutRecorder(member_n)
     shown = dict(at=0.0)
 
@@ -110,7 +114,7 @@ def run_readout(config: Config, out=None, *, progress: bool = True, stream=None,
         kind="readout", config=config.to_dict(),
         config_file=config.source, members=int(member_n.size), n=int(packings[0].radius.size),
         seeds=[p.seed for p in packings], precision=config.run.precision,
-        readout=dict(after_cycles=after, member_n=member_n.tolist(),
+        devices=len(devices), readout=dict(after_cycles=after, member_n=member_n.tolist(),
                      member_packing=np.repeat(np.arange(len(packings)), len(after)).tolist(),
                      p1=p1, p_readout=float(params.p_readout[0]),
                      step_ratio=config.readout.step_ratio),

@@ -72,7 +72,21 @@ def main():
         widths.append(set())
         runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
                            chunk_iterations=200))
+    drive.running_batch = running_batch
+    # A memory readout (issue 14) spreads its (packing, n) members over the devices too.
+    from jaxgran.protocol.readout_run import run_readout
+
+    rcfg = jg.Config.from_dict(dict(
+        run=dict(name="sharded-readout", members=1), packing=dict(n=40, phi=0.76),
+        protocol=dict(p_max=10.0, strain_step=3e-3, n_cycles=1),
+        readout=dict(after_cycles=[0, 1], p_ratio=2.0, step_ratio=0.5)))
+    readouts = [run_readout(rcfg.replace(run={"devices": d}), None, progress=False)
+                for d in (1, 0)]
     print(json.dumps(dict(
+        readout_devices=[r.header["devices"] for r in readouts],
+        readout_differing=[k for k in readouts[0].rows
+                           if not np.array_equal(readouts[0].rows[k], readouts[1].rows[k],
+                                                 equal_nan=True)],  # made, broken: NaN off the readout leg
         runner_devices=[r.header["devices"] for r in runs],
         runner_widths=[sorted(w) for w in widths],
         runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
