@@ -54,6 +54,13 @@ def test_two_cpu_devices_give_the_results_of_one():
     one, two = (np.array(a) for a in verdict["runner_area"])
     assert np.all(one > 0)
     np.testing.assert_allclose(two, one, rtol=1e-10)
+    # lists regrown after an overflow on two devices (the batch shrinking after it), against
+    # one device: the same rows
+    capacity, grown = verdict["overflow_capacity"]
+    assert grown > capacity
+    assert verdict["overflow_widths"][1] == [2, 4]
+    assert set(verdict["overflow_differing"]) <= {"stress"}
+    assert verdict["overflow_stress_difference"] < 1e-12
     # a memory readout (training then the readout leg) on both devices against one
     assert verdict["readout_devices"] == [1, 2]
     assert set(verdict["readout_differing"]) <= {"stress"}

@@ -65,7 +65,10 @@ class ChunkPrograms:
             self._schedule(params, members, steps, _size(members))
             return self._whole(params, members, steps)
         keep = jnp.asarray(keep, jnp.int32)
-        if self._keep_sharding is not None:
+        if self._sharding is not None:  # a program compiled ahead takes exactly these
+            # placements (a regrown list, say, may come back otherwise); a no-op where
+            # they are already so
+            params, members = jax.device_put((params, members), self._sharding)
             keep = jax.device_put(keep, self._keep_sharding)
         key = _signature(params, members, keep)
         with self._lock:
@@ -82,7 +85,8 @@ class ChunkPrograms:
         return self._subset(params, members, keep, steps)
 
     def _schedule(self, params, members, steps, below: int):
-        spec_params, spec_members = _specs(params), _specs(members)
+        spec_params = _specs(params, self._sharding)
+        spec_members = _specs(members, self._sharding)
         for k in batch_sizes(_size(members), self._blocks):
             if k >= below:
                 continue
@@ -127,16 +131,12 @@ def _size(tree) -> int:
     return jax.tree_util.tree_leaves(tree)[0].shape[0]
 
 
-def _specs(tree):
-    """Abstract arguments of ``tree``: its leaves' shapes, types and (multi-device)
-    placements."""
-    def spec(a):
-        sharding = getattr(a, "sharding", None)
-        if sharding is not None and len(sharding.device_set) < 2:
-            sharding = None
-        return jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding,
-                                    weak_type=getattr(a, "weak_type", False))
-    return jax.tree_util.tree_map(spec, tree)
+def _specs(tree, sharding=None):
+    """Abstract arguments of ``tree``: its leaves' shapes and types, placed with
+    ``sharding`` if given."""
+    return jax.tree_util.tree_map(
+        lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding,
+                                       weak_type=getattr(a, "weak_type", False)), tree)
 
 
 def _signature(*trees):

@@ -158,7 +158,8 @@ def _overflowed(chunk) -> bool:
 
 def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -> Member:
     """``members`` with lists doubled in whichever buffer overflowed in ``overflowed``
-    (histories carried over by pair key); both of a member's lists share one capacity."""
+    (histories carried over by pair key); both of a member's lists share one capacity. A
+    sharded ensemble stays split over its devices as it was."""
     room = pair_fns.grown(overflowed.loop.state.pairs, overflowed.base_state.pairs)
     size = members.phase.shape[0]
     states = [members.loop.state, members.base_state]
@@ -170,11 +171,12 @@ def regrow_members(pair_fns: PairListFns, members: Member, overflowed: Member) -
     n = members.loop.state.position.shape[1]
     turns = members.turns
     idx = jnp.full(turns.idx.shape[:-1] + (loop_pairs.idx.shape[-1],), n, turns.idx.dtype)
-    return replace(members,
-                   loop=replace(members.loop, state=replace(members.loop.state,
-                                                            pairs=loop_pairs)),
-                   base_state=replace(members.base_state, pairs=base_pairs),
-                   turns=replace(turns, idx=idx))
+    grown = replace(members,
+                    loop=replace(members.loop, state=replace(members.loop.state,
+                                                             pairs=loop_pairs)),
+                    base_state=replace(members.base_state, pairs=base_pairs),
+                    turns=replace(turns, idx=idx))
+    return jax.device_put(grown, members.phase.sharding) if _spread(members) else grown
 
 
 def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,

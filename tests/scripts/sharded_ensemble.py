@@ -72,6 +72,32 @@ def main():
         widths.append(set())
         runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
                            chunk_iterations=200))
+    # Lists with no head-room at a loose start overflow as the members are compressed:
+    # the regrown lists and the shrinking batch together, on two devices against one.
+    import dataclasses
+
+    from jaxgran.protocol import LoadingProtocol, run_cycles
+
+    loose = [jg.random_packing(40, phi=0.70, seed=s) for s in range(MEMBERS)]
+    law = jg.contact_params(k_n=1e5, k_t=1e5 * 2 / 7, gamma_n=50.0, gamma_t=25.0, mu=0.1,
+                            mu_wall=0.0)
+    fns, sy, st = prepare_ensemble(model, law, loose)
+    fns = dataclasses.replace(fns, capacity_multiplier=1.0, pair_headroom=1.0)
+    st = replace(st, pairs=fns.allocate_batch([jnp.asarray(p.position) for p in loose],
+                                              radius=[p.radius for p in loose]))
+    b = jg.critical_time_step(model, law, loose[0].particles(), 0.01)
+    fire = jg.FireConfig(dt_start=0.05 * b, dt_max=0.3 * b, tolerance=jg.Tolerance(
+        force_tolerance=1e-6, kinetic_tolerance=1e-12, absolute_force=1e-5,
+        energy_floor=1e-14))
+    loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
+    grown = []
+    for placed in ((sy, st), shard_ensemble((sy, st), mesh)):
+        widths.append(set())
+        caps = []
+        grown.append(run_cycles(model, fns, fire, loading, *placed, chunk_iterations=200,
+                                on_chunk=lambda m, r: caps.append(
+                                    m.loop.state.pairs.idx.shape[-1]))[2])
+        grown[-1]["capacities"] = caps
     drive.running_batch = running_batch
     # A memory readout (issue 14) spreads its (packing, n) members over the devices too.
     from jaxgran.protocol.readout_run import run_readout
@@ -83,12 +109,19 @@ def main():
     readouts = [run_readout(rcfg.replace(run={"devices": d}), None, progress=False)
                 for d in (1, 0)]
     print(json.dumps(dict(
+        overflow_capacity=[int(st.pairs.idx.shape[-1]), max(grown[1]["capacities"])],
+        overflow_widths=[sorted(w) for w in widths[2:]],
+        overflow_differing=[k for k in ("phi", "pressure", "slip", "iterations", "contacts",
+                                        "status", "stress")
+                            if not np.array_equal(grown[0][k], grown[1][k])],
+        overflow_stress_difference=float(np.max(np.abs(grown[0]["stress"] - grown[1]["stress"]))
+                                         / np.max(np.abs(grown[0]["stress"]))),
         readout_devices=[r.header["devices"] for r in readouts],
         readout_differing=[k for k in readouts[0].rows
                            if not np.array_equal(readouts[0].rows[k], readouts[1].rows[k],
                                                  equal_nan=True)],  # made, broken: NaN off the readout leg
         runner_devices=[r.header["devices"] for r in runs],
-        runner_widths=[sorted(w) for w in widths],
+        runner_widths=[sorted(w) for w in widths[:2]],
         runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
         runner_rows_equal=all(np.array_equal(runs[0].rows[k], runs[1].rows[k])
                               for k in ("phi", "iterations", "contacts", "cycle", "leg",
