@@ -58,3 +58,25 @@ def test_a_smaller_batch_runs_the_program_compiled_ahead_with_the_same_bits():
     programs(params, wider, np.array([0, 1]), steps)
     assert programs.ahead_calls == 2
     programs.cancel_pending()
+
+
+def test_a_sharded_run_compiles_the_smaller_batches_only_when_asked():
+    # One device per core leaves no core to a compiler running beside the chunks: the
+    # driver asks for the smaller batches when its first member finishes.
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(jax.devices()[:1]), ("ensemble",))
+    programs = ChunkPrograms(jit(_chunk), jit(_on_rows),
+                             NamedSharding(mesh, PartitionSpec("ensemble")))
+    params = {"k": jnp.linspace(0.5, 1.5, 4)}
+    members = {"x": jnp.ones((4, 3)), "n": jnp.zeros(4, jnp.int32)}
+    steps = jnp.asarray(2, jnp.int32)
+    programs(params, members, None, steps)
+    assert programs.scheduled == 0  # nothing scheduled by a whole-batch chunk
+    programs.compile_ahead(params, members, steps)
+    assert programs.scheduled == 2  # batches of 2 and 1
+    got = programs(params, members, np.array([1, 2]), steps)
+    assert programs.ahead_calls == 1
+    np.testing.assert_array_equal(np.asarray(got["n"]), [0, 1, 1, 0])
+    programs.cancel_pending()

@@ -29,14 +29,17 @@ class ChunkPrograms:
 
     ``programs(params, members, keep, steps)`` runs the chunk on every member for ``keep``
     None (``whole``), else on rows ``keep`` only (``subset``: the others are carried
-    through). The first call schedules ``subset`` for every batch size the run may shrink
-    to (:func:`batch_sizes`) in one background thread, for the same shapes otherwise; a
-    later call at one of those sizes runs that program (waiting for it if it is still
-    being compiled), and a call no program was scheduled for (say, after a regrown pair
-    list) runs the ``jit`` function and schedules the sizes below it. The thread runs at
-    the lowest CPU priority (where the OS allows), so the compilations take the cores
-    only when the chunks leave them idle. A program is the same lowering with the same
-    compiler options either way, so the bits are the same.
+    through). :meth:`compile_ahead` schedules ``subset`` for every batch size the run may
+    shrink to (:func:`batch_sizes`) in one background thread, for the same shapes
+    otherwise; a later call at one of those sizes runs that program (waiting for it if it
+    is still being compiled), and a call no program was scheduled for (say, after a
+    regrown pair list) runs the ``jit`` function and schedules the sizes below it. The
+    thread runs at the lowest CPU priority (where the OS allows). On one device the first
+    whole-batch call schedules them: its chunk leaves the other cores to the compiler. An
+    ensemble spread over one device per core keeps every core busy, so there the driver
+    schedules them when its first member finishes (the tail begins), and a run whose
+    members finish together compiles nothing more. A program is the same lowering with
+    the same compiler options either way, so the bits are the same.
 
     Args:
       whole: ``jit`` function ``whole(params, members, steps)``; the first two arguments
@@ -62,7 +65,8 @@ class ChunkPrograms:
 
     def __call__(self, params, members, keep, steps):
         if keep is None:
-            self._schedule(params, members, steps, _size(members))
+            if self._sharding is None:
+                self.compile_ahead(params, members, steps)
             return self._whole(params, members, steps)
         keep = jnp.asarray(keep, jnp.int32)
         if self._sharding is not None:  # a program compiled ahead takes exactly these
@@ -83,6 +87,16 @@ class ChunkPrograms:
         with self._lock:
             self._by_jit.add(key)
         return self._subset(params, members, keep, steps)
+
+    @property
+    def scheduled(self) -> int:
+        """How many programs were compiled ahead or are being compiled."""
+        with self._lock:
+            return len(self._programs)
+
+    def compile_ahead(self, params, members, steps):
+        """Schedule the smaller batch sizes of these arguments' shapes (once each)."""
+        self._schedule(params, members, steps, _size(members))
 
     def _schedule(self, params, members, steps, below: int):
         spec_params = _specs(params, self._sharding)

@@ -225,7 +225,10 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
 def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chunk):
     radius = np.asarray(members.system.particles.radius)
     while True:
-        keep = running_batch(protocol, params, members)
+        going = going_members(protocol, params, members)
+        if not going.all():  # the tail has begun: the smaller batches compile from now on
+            fn.compile_ahead(params, members, steps)
+        keep = running_batch(protocol, params, members, going)
         # an overflow regrows every member's lists (one capacity for the batch)
         chunk = with_room(lambda m: fn(params, m, keep, steps), members,
                           overflowed=_overflowed,
@@ -240,20 +243,27 @@ def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chun
             return members
 
 
-def running_batch(protocol, params, members: Member):
+def going_members(protocol, params, members: Member) -> np.ndarray:
+    """(B,) whether each member is still going: not idle, or idle with a protocol that
+    wakes it (and no error)."""
+    wakes = np.asarray(jax.vmap(protocol.active)(params, members.pstate))
+    return (np.asarray(members.phase) != IDLE) | (wakes & (np.asarray(members.error)
+                                                           == NO_ERROR))
+
+
+def running_batch(protocol, params, members: Member, going=None):
     """The members the next chunk runs (indices), or None for all of them.
 
-    Those still going (not idle, or idle with a protocol that wakes them) and, to make a
+    Those still going (:func:`going_members`, or ``going`` if given) and, to make a
     power of two (capped at the ensemble's size), the first finished ones; sorted. An
     ensemble spread over D devices runs D blocks of a power of two each (capped at its
     members per device): the going members dealt round the blocks in turn, so no device
     holds more than one more of them than another, each block padded with finished ones.
     None when that is every member."""
-    phase = np.asarray(members.phase)
-    size = phase.shape[0]
+    if going is None:
+        going = going_members(protocol, params, members)
+    size = going.shape[0]
     blocks = _device_count(members)
-    wakes = np.asarray(jax.vmap(protocol.active)(params, members.pstate))
-    going = (phase != IDLE) | (wakes & (np.asarray(members.error) == NO_ERROR))
     count = int(going.sum())
     per_block = -(-count // blocks)
     width = min(size // blocks, 1 << max(per_block - 1, 0).bit_length())
