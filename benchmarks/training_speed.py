@@ -29,6 +29,12 @@ Usage::
     python benchmarks/training_speed.py --members 10 --n 256 --cycles 5 --regime kind
     python benchmarks/training_speed.py --regime damped --method fire,damped   # both, one LAMMPS
 
+The figures are those of a cold process: every program compiled. ``jaxgran run`` keeps its
+compiled programs on disk (``jaxgran.cli.persistent_compilation_cache``), so a user's
+later runs of the same shapes load them instead; for that figure, run the same command
+twice with ``JAX_COMPILATION_CACHE_DIR=DIR JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0``
+and take the second (docs/performance.md).
+
 Reduced units: length = small-disk diameter, mass = disk mass.
 """
 
