@@ -60,6 +60,7 @@ class ChunkPrograms:
         self._lock = threading.Lock()
         self._programs: dict = {}
         self._by_jit: set = set()
+        self._ahead_of: set = set()  # whole-batch shapes whose smaller sizes are scheduled
         self._pool = None
         self.ahead_calls = 0  # chunks that ran a program compiled ahead (for tests)
 
@@ -95,7 +96,13 @@ class ChunkPrograms:
             return len(self._programs)
 
     def compile_ahead(self, params, members, steps):
-        """Schedule the smaller batch sizes of these arguments' shapes (once each)."""
+        """Schedule the smaller batch sizes of these arguments' shapes (once each; a
+        later call with the same shapes returns at once)."""
+        key = _signature(params, members)
+        with self._lock:
+            if key in self._ahead_of:
+                return
+            self._ahead_of.add(key)
         self._schedule(params, members, steps, _size(members))
 
     def _schedule(self, params, members, steps, below: int):
