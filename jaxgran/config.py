@@ -26,8 +26,9 @@ import tomllib
 from typing import Any
 
 from jaxgran.config_memory import MEMORY_SECTIONS, PerturbationSection, ReadoutSection
-from jaxgran.config_sections import (ContactSection, OutputSection, PackingSection,
-                                     ProtocolSection, RelaxSection, RunSection)
+from jaxgran.config_sections import (DEFAULT_DT, ContactSection, OutputSection,
+                                     PackingSection, ProtocolSection, RelaxSection,
+                                     RunSection)
 from jaxgran.errors import ConfigError, check, is_int, suggest
 
 
@@ -49,10 +50,20 @@ class Config:
     perturbation: PerturbationSection = PerturbationSection()
     readout: ReadoutSection = ReadoutSection()
     source: str | None = dataclasses.field(default=None, compare=False)
+    # keys filled in from other sections' values ("relax.dt" from the normal law), which
+    # replace() fills in anew
+    defaulted: tuple = dataclasses.field(default=(), compare=False)
 
     def __post_init__(self):
         for name in _SECTIONS:
             getattr(self, name).validate()
+        if self.relax.dt is None:
+            object.__setattr__(self, "relax", dataclasses.replace(
+                self.relax, dt=DEFAULT_DT[self.contact.normal]))
+            object.__setattr__(self, "defaulted", ("relax.dt",))
+        elif is_int(self.relax.dt):
+            object.__setattr__(self, "relax", dataclasses.replace(
+                self.relax, dt=float(self.relax.dt)))
         check(not (self.readout.enabled and self.output.dump_every), "[output].dump_every",
               self.output.dump_every, "is written by training runs; a readout run "
               "([readout].after_cycles) writes no trajectory dump: set it to 0")
@@ -95,13 +106,22 @@ class Config:
                                 str((path.parent / f).resolve()) for f in files]
         return cls.from_dict(data, source=str(path))
 
-    def to_dict(self) -> dict:
-        """Every parameter, section by section (what the results file records)."""
-        return {name: _plain(dataclasses.asdict(getattr(self, name))) for name in _SECTIONS}
+    def to_dict(self, *, derived: bool = True) -> dict:
+        """Every parameter, section by section (what the results file records).
+
+        ``derived=False`` leaves out the keys filled in from other sections (``defaulted``),
+        so that a configuration built from the dict with other values fills them in anew.
+        """
+        data = {name: _plain(dataclasses.asdict(getattr(self, name))) for name in _SECTIONS}
+        if not derived:
+            for key in self.defaulted:
+                name, field = key.split(".")
+                del data[name][field]
+        return data
 
     def replace(self, **sections) -> "Config":
         """A copy with some keys changed: ``cfg.replace(protocol={"n_cycles": 3})``."""
-        data = self.to_dict()
+        data = self.to_dict(derived=False)  # the derived keys follow the new values
         for name, changes in sections.items():
             if name not in _SECTIONS:
                 raise ConfigError(f"unknown section [{name}]{suggest(name, _SECTIONS)}")

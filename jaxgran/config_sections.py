@@ -221,6 +221,16 @@ class ProtocolSection:
               self.pressure, 'must be "pairs" (the seed\'s) or "pairs+walls"')
 
 
+# [relax].dt when unset, by normal law. The Verlet bound is that of one contact at
+# [relax].overlap; a disk held by several contacts has a higher top frequency. A Hertz
+# contact is stiffest at the largest overlap, and the overlaps of a run sit below
+# [relax].overlap, so 0.5 of the bound leaves the network head-room. A Hooke contact is as
+# stiff at every overlap: at 0.5 of the bound FIRE kept halving its step in a contact
+# network (128 disks, 13x the iterations of cycle 1, 2 relaxations at the cap), and
+# 0.3-0.4 held the largest step throughout (docs/results.md, "Hooke time step").
+DEFAULT_DT = {"hertz": 0.5, "hooke": 0.35}
+
+
 @dataclasses.dataclass(frozen=True)
 class RelaxSection:
     """``[relax]``: mechanical equilibrium after each quasi-static step.
@@ -235,7 +245,8 @@ class RelaxSection:
       method: ``"fire"`` (FIRE 2.0, default) or ``"damped"`` (globally damped MD, the
         seed's and LAMMPS's way).
       dt: time step as a fraction of the Verlet bound 2 / omega_max of the stiffest contact
-        at ``overlap`` (FIRE: its largest step).
+        at ``overlap`` (FIRE: its largest step). Unset, the law's own fraction
+        (:data:`DEFAULT_DT`: 0.5 for Hertz, 0.35 for Hooke), filled in by ``Config``.
       overlap: the largest overlap the time step must be stable at.
       force_tolerance, absolute_force, kinetic_tolerance: the criteria above.
       max_steps: iteration budget of one relaxation (reaching it is flagged in the rows).
@@ -258,7 +269,7 @@ class RelaxSection:
     """
 
     method: str = "fire"
-    dt: float = 0.5
+    dt: float | None = None
     overlap: float = 0.005
     force_tolerance: float = 1e-4
     absolute_force: float = 1e-4
@@ -277,7 +288,8 @@ class RelaxSection:
               self.fire_delay, "must be an integer >= 0")
         check(is_real(self.fire_ramp) and self.fire_ramp >= 1, "[relax].fire_ramp",
               self.fire_ramp, "must be a number >= 1 (the largest FIRE step over the first)")
-        check(is_real(self.dt) and 0 < self.dt <= 1, "[relax].dt", self.dt,
+        check(self.dt is None or (is_real(self.dt) and 0 < self.dt <= 1), "[relax].dt",
+              self.dt,
               "must lie in (0, 1] (a fraction of the Verlet bound)")
         check(is_real(self.overlap) and 0 < self.overlap < 0.5, "[relax].overlap",
               self.overlap, "must lie in (0, 0.5)")

@@ -109,6 +109,25 @@ def test_fire_without_dashpots_is_sized_from_the_undamped_bound():
     assert kept_bound == 0.01 and kept.dt_max == config.relax.dt * 0.01
 
 
+def test_the_time_step_fraction_follows_the_law_unless_given():
+    from jaxgran.config_sections import DEFAULT_DT
+
+    hertz, hooke = Config(), Config.from_dict({"contact": {"normal": "hooke", "k_n": 2e3}})
+    assert (hertz.relax.dt, hooke.relax.dt) == (DEFAULT_DT["hertz"], DEFAULT_DT["hooke"])
+    assert DEFAULT_DT["hooke"] < DEFAULT_DT["hertz"]
+    # replace() and a sweep's base fill the derived key in again from the new law ...
+    assert hertz.replace(contact={"normal": "hooke"}).relax.dt == DEFAULT_DT["hooke"]
+    assert hooke.replace(contact={"normal": "hertz"}).relax.dt == DEFAULT_DT["hertz"]
+    assert "dt" not in hooke.to_dict(derived=False)["relax"]
+    # ... the results header records the value used ...
+    assert hooke.to_dict()["relax"]["dt"] == DEFAULT_DT["hooke"]
+    # ... and a given fraction stays, whatever the law
+    given = Config.from_dict({"relax": {"dt": 1}})
+    assert given.relax.dt == 1.0 and isinstance(given.relax.dt, float)
+    assert given.replace(contact={"normal": "hooke"}).relax.dt == 1.0
+    assert Config.from_dict(hooke.to_dict()) == hooke  # the header's config resumes as is
+
+
 def test_replace_validates():
     cfg = Config().replace(protocol={"n_cycles": 3})
     assert cfg.protocol.n_cycles == 3

@@ -172,7 +172,7 @@ def _table(path, data, name) -> dict:
 
 def _base(path, base_file, inline: dict) -> dict:
     """The base configuration dict: the base file's keys, then the inline ones."""
-    data = Config().to_dict()
+    data = Config().to_dict(derived=False)  # derived keys follow each point's values
     if base_file is not None:
         if not isinstance(base_file, str) or not base_file:
             raise ConfigError(f"{path}: [sweep].base = {base_file!r}: must be the path of a "
@@ -183,7 +183,7 @@ def _base(path, base_file, inline: dict) -> dict:
             raise ConfigError(f"{path}: [sweep].base = {base_file!r}: no such file {file}; "
                               f"give the path of a run TOML relative to the sweep file")
         try:
-            data = Config.from_toml(file).to_dict()
+            data = Config.from_toml(file).to_dict(derived=False)
         except UserError as err:
             raise ConfigError(f"{path}: [sweep].base {file}: {err}") from None
     for section, table in inline.items():
