@@ -175,7 +175,7 @@ def watch_overlaps(config, header: dict, turns, packings) -> ConfigError | None:
     """Measure the largest overlap at each new P_max turning point.
 
     Records it in ``header["max_overlap_at_p_max"]`` (per member, per cycle); past
-    ``[relax].overlap`` (what the time step was sized for) warns once and adds the
+    ``[relax].overlap`` (what a Hertz time step was sized for) warns once and adds the
     warning to ``header["warnings"]``; past :data:`MAX_OVERLAP` returns the error to raise
     unless ``[relax].allow_large_overlaps``.
 
@@ -191,7 +191,8 @@ def watch_overlaps(config, header: dict, turns, packings) -> ConfigError | None:
             continue
         overlap = max_overlap(x, packings[k].radius, lo, hi, keys)
         found[k].append(round(overlap, 9))
-        if overlap > config.relax.overlap:
+        # a Hooke contact's bound does not depend on the overlap: nothing to warn of
+        if overlap > config.relax.overlap and config.contact.normal != "hooke":
             text = (f"member {k}: the largest overlap at P_max in cycle {cycle} is "
                     f"{overlap:.3g} small diameters, above [relax].overlap = "
                     f"{config.relax.overlap:g} that the time step was sized for: raise "

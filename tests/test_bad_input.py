@@ -620,6 +620,23 @@ def test_overlap_watch_warns_and_refuses(overlap, warned, refused):
         assert checks.watch_overlaps(allowed, {}, turns, packings) is None
 
 
+def test_a_hooke_overlap_past_the_sizing_overlap_does_not_warn_but_is_still_refused():
+    """A Hooke contact's time-step bound does not depend on the overlap, so an overlap
+    past [relax].overlap is no reason to shrink the step; past MAX_OVERLAP it is refused."""
+    hooke = Config().replace(contact={"normal": "hooke", "k_n": 2000.0})
+    for overlap, refused in ((0.01, False), (0.08, True)):
+        turns, radius = _turn(overlap)
+        packings = [jg.Packing(position=turns[0][4], radius=radius, mass=np.ones(2),
+                               lo=np.zeros(2), hi=np.full(2, 4.0))]
+        header = {}
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            error = checks.watch_overlaps(hooke, header, turns, packings)
+        assert not seen and not header.get("warnings")
+        assert header["max_overlap_at_p_max"] == [[pytest.approx(overlap, abs=1e-9)]]
+        assert (error is not None) == refused
+
+
 def test_strain_step_bound_and_accuracy_warning():
     """Defect 6: the wall move per step is bounded against the small diameter; steps past
     docs/accuracy.md's range warn."""

@@ -93,9 +93,10 @@ def test_linked_keys_and_static_switches_split_ensembles(tmp_path):
 def test_presets_parse():
     mu = load_sweep("experiments/sweep_mu.toml")
     assert [p.config.contact.mu for p in mu.points] == [0.05, 0.1, 0.3, 1.0]
-    assert len(mu.groups()) == 1 and mu.groups()[0].members == 16
+    assert len(mu.groups()) == 1 and mu.groups()[0].members == 40
     law = load_sweep("experiments/sweep_law.toml")
-    assert [g.members for g in law.groups()] == [8, 8]
+    assert [g.members for g in law.groups()] == [20, 20]
+    assert [p.config.relax.dt for p in law.points] == [0.5, 0.5, 0.35, 0.35]
 
 
 def test_a_runner_error_names_the_point_that_owns_the_member(tmp_path):

@@ -158,3 +158,33 @@ def test_heavy_dashpots_under_fire_are_warned_about_with_the_key_to_change():
         heavy.replace(relax={"fire_dashpots": False})))
     assert not any("fire_dashpots" in n for n in preflight(
         heavy.replace(relax={"method": "damped"})))
+
+
+def _loose_hooke_relaxation(dt):
+    """Iterations of FIRE relaxing a fresh loose Hooke packing (64 disks at phi 0.76, the
+    matched constants of experiments/sweep_law.toml): a contact network whose residual
+    overlaps FIRE removes; ``dt`` the [relax] fraction of the Verlet bound (None: the law's)."""
+    from jaxgran.build import build
+    from jaxgran.engine import relax
+
+    relax_keys = {"fire_delay": 20} | ({} if dt is None else {"dt": dt})
+    config = jg.Config.from_dict({
+        "run": {"members": 1}, "packing": {"n": 64, "phi": 0.76},
+        "contact": {"normal": "hooke", "k_n": 2000.0, "k_t": 2000.0 * 2 / 7,
+                    "gamma_n": 0.9, "gamma_t": 0.45, "mu": 0.1},
+        "relax": relax_keys})
+    run = build(config)
+    one = lambda tree: jax.tree_util.tree_map(lambda a: a[0], tree)  # noqa: E731
+    result = relax(run.model, run.pair_fns, run.relaxation, one(run.system), one(run.state))
+    assert int(result.status) == jg.status.CONVERGED
+    return int(result.iterations), config.relax.dt
+
+
+def test_a_hooke_network_relaxes_at_the_law_s_default_step_not_at_half_the_bound():
+    """A Hooke contact is as stiff at every overlap, so a disk held by several contacts
+    goes unstable below the one-contact bound: at 0.5 of it FIRE keeps halving its step.
+    The Hooke default (0.35) relaxes the same loose start in a fraction of the iterations."""
+    default, fraction = _loose_hooke_relaxation(None)
+    half, _ = _loose_hooke_relaxation(0.5)
+    assert fraction == 0.35
+    assert default < 0.5 * half, (default, half)
