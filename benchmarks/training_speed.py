@@ -9,7 +9,8 @@ relative criteria at the same level), and the script prints
 * the wall time of cycle 1 from the loose start, and of cycles 2..``--cycles`` from the
   trained state (jaxgran: ``jaxgran.run`` of one cycle, compilation included, then the
   same run extended from its checkpoint in the same process, which reuses the compiled
-  program; each includes making the starting packings again, printed separately; LAMMPS:
+  program; both codes start from the packings made once before the timings, printed
+  separately, and ``--make-packings`` has each jaxgran run make them again; LAMMPS:
   two serial worker processes, each cycle's time from the workers' own clocks, so the
   split is cycle 1 against the rest);
 * the ratios LAMMPS / jaxgran;
@@ -59,6 +60,7 @@ import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 from jaxgran.build import build_packings  # noqa: E402
+from jaxgran.protocol import ahead  # noqa: E402
 
 REGIMES = {
     "kind": dict(contact=dict(gamma_n=50.0, gamma_t=25.0, mu_wall=0.0), p_max=2.0),
@@ -94,13 +96,16 @@ def mean_se(x) -> str:
     return f"{np.mean(x):.4e} +- {np.std(x, ddof=1) / np.sqrt(x.size):.1e}"
 
 
-def jaxgran_part(config, cycles):
+def jaxgran_part(config, cycles, packings=None):
+    """jaxgran's two timings; ``packings``: start from these (as LAMMPS does), None: make
+    them again inside each run, as a fresh ``jaxgran run`` does."""
     out = tempfile.mkdtemp(prefix="training_speed_")
     t = time.perf_counter()
-    jg.run(config, out, progress=False)
+    jg.run(config, out, progress=False, packings=packings)
     first = time.perf_counter() - t
     t = time.perf_counter()
-    results = jg.run(config.replace(protocol={"n_cycles": cycles}), out, progress=False)
+    results = jg.run(config.replace(protocol={"n_cycles": cycles}), out, progress=False,
+                     packings=packings)
     rest = time.perf_counter() - t
     h, rows = results.header, results.rows
     evaluations, idle = np.array(h["evaluations"]), np.array(h["idle_evaluations"])
@@ -146,8 +151,18 @@ def main():
     parser.add_argument("--fire-ramp", type=float, default=None, help="[relax].fire_ramp")
     parser.add_argument("--mu", type=float, default=0.1)
     parser.add_argument("--no-lammps", action="store_true")
+    parser.add_argument("--make-packings", action="store_true",
+                        help="each jaxgran run makes its packings again, as a fresh `jaxgran "
+                             "run` does (default: both codes start from the packings made "
+                             "once, before the timings)")
+    parser.add_argument("--shrink-min-disks", type=int, default=None,
+                        help="members of at least this many disks leave the batch as they "
+                             "finish (default: jaxgran.protocol.ahead.SHRINK_MIN_DISKS; 0: "
+                             "always, as before 2026-12-24 evening)")
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
+    if args.shrink_min_disks is not None:
+        ahead.SHRINK_MIN_DISKS = args.shrink_min_disks
     methods = [] if args.method == "none" else args.method.split(",")
     if not set(methods) <= {"fire", "fire-nodashpots", "damped"}:
         parser.error(f"--method {args.method}: give fire, fire-nodashpots, damped, a comma "
@@ -155,17 +170,21 @@ def main():
     configs = {m: configuration(args, m) for m in methods or ["fire"]}
     print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
           f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "
-          f"jaxgran relaxation {args.method}", flush=True)
+          f"jaxgran relaxation {args.method}; the batch shrinks for members of >= "
+          f"{ahead.SHRINK_MIN_DISKS} disks", flush=True)
     t = time.perf_counter()
     base = configs[(methods or ["fire"])[0]]  # the protocol and packings are the same for all
     packings = build_packings(base)
     packing_s = time.perf_counter() - t
     figures = dict(args=vars(args), packing_s=packing_s)
+    given = None if args.make_packings else packings
     print(f"  making the {args.members} starting packings: {packing_s:.1f} s, before the "
+          f"timings (not in either code's time: both start from them)" if given is not None
+          else f"  making the {args.members} starting packings: {packing_s:.1f} s, before the "
           f"timings (LAMMPS is handed them; each jaxgran run below makes them again, with "
           f"their compilation cached: a fresh process pays up to this much more for cycle 1)")
     for m in methods:
-        figures[f"jaxgran_{m}"] = j = jaxgran_part(configs[m], args.cycles)
+        figures[f"jaxgran_{m}"] = j = jaxgran_part(configs[m], args.cycles, given)
         print(f"  jaxgran ({m}): cycle 1 {j['first_s']:.1f} s (compilation included), cycles "
               f"2-{args.cycles} {j['rest_s']:.1f} s; iterations per relaxation mean "
               f"{j['iterations_mean']:.0f}, median {j['iterations_median']:.0f}, max "

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgran.compiler import jit
-from jaxgran.protocol.ahead import ChunkPrograms, batch_sizes
+from jaxgran.protocol.ahead import SHRINK_MIN_DISKS, ChunkPrograms, batch_sizes
 
 
 def test_batch_sizes_are_the_powers_of_two_below_the_ensemble():
@@ -16,6 +16,9 @@ def test_batch_sizes_are_the_powers_of_two_below_the_ensemble():
     assert batch_sizes(10, 2) == [8, 4, 2]
     assert batch_sizes(4, 2) == [2]
     assert batch_sizes(2, 2) == []
+    # members of fewer than SHRINK_MIN_DISKS disks: the batch stays whole
+    assert batch_sizes(10, 2, disks=SHRINK_MIN_DISKS) == [8, 4, 2]
+    assert batch_sizes(10, 2, disks=SHRINK_MIN_DISKS - 1) == []
 
 
 def _chunk(params, members, steps):

@@ -228,8 +228,9 @@ def test_the_running_batch_is_the_going_members_padded_to_a_power_of_two():
     phase = np.array([IDLE, RELAX, IDLE, MOVE, IDLE, IDLE, RELAX, IDLE, IDLE, RELAX])
     cycle = np.array([3, 1, 3, 1, 1, 3, 2, 3, 3, 0])  # the protocol wakes cycle < 3
     protocol = SimpleNamespace(active=lambda params, c: c < 3)
+    system = SimpleNamespace(particles=SimpleNamespace(radius=np.zeros((10, 1024))))
     members = SimpleNamespace(phase=jnp.asarray(phase), pstate=jnp.asarray(cycle),
-                              error=jnp.zeros(10, jnp.int32))
+                              error=jnp.zeros(10, jnp.int32), system=system)
     keep = running_batch(protocol, jnp.zeros(10), members)
     going = [1, 3, 4, 6, 9]
     assert keep.tolist() == sorted(going + [0, 2, 5])  # 8: the first three finished ones
@@ -238,6 +239,10 @@ def test_the_running_batch_is_the_going_members_padded_to_a_power_of_two():
     assert running_batch(protocol, jnp.zeros(10), members).tolist() == [1, 3]
     members.phase = jnp.asarray(np.where(np.arange(10) < 9, RELAX, IDLE))
     assert running_batch(protocol, jnp.zeros(10), members) is None  # 9 going: all ten
+    # members of fewer disks than SHRINK_MIN_DISKS keep the batch whole
+    members.phase = jnp.asarray(np.where(np.isin(np.arange(10), [1, 3]), RELAX, IDLE))
+    members.system = SimpleNamespace(particles=SimpleNamespace(radius=np.zeros((10, 1023))))
+    assert running_batch(protocol, jnp.zeros(10), members) is None
 
 
 def test_a_sharded_ensemble_shrinks_by_the_same_power_of_two_on_every_device():
@@ -255,7 +260,9 @@ def test_a_sharded_ensemble_shrinks_by_the_same_power_of_two_on_every_device():
     protocol = SimpleNamespace(active=lambda params, c: c < 0)
     going = [0, 1, 2, 6, 7]
     phase = np.where(np.isin(np.arange(10), going), RELAX, IDLE).view(Phase)
-    members = SimpleNamespace(phase=phase, pstate=jnp.zeros(10), error=jnp.zeros(10, jnp.int32))
+    system = SimpleNamespace(particles=SimpleNamespace(radius=np.zeros((10, 1024))))
+    members = SimpleNamespace(phase=phase, pstate=jnp.zeros(10), error=jnp.zeros(10, jnp.int32),
+                              system=system)
     keep = running_batch(protocol, jnp.zeros(10), members)
     # five going over two devices: four a device (a power of two), the going dealt in turn
     # (0, 2, 7 | 1, 6) and each block topped up with finished members

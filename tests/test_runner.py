@@ -293,16 +293,19 @@ def test_float32_with_a_tolerance_it_cannot_reach_warns():
         check_precision(TINY)
 
 
-def test_a_finished_member_leaves_the_batch(straight):
-    """The member that finishes first stops being evaluated (protocol.drive runs the rest
-    alone): with the whole batch kept to the end, both members' counts were equal."""
+def test_members_below_the_shrink_size_keep_the_batch_whole(straight):
+    """Members of fewer than SHRINK_MIN_DISKS disks (here 40) are evaluated to the end of
+    the slowest one: compiling a smaller batch would cost more than the tail it saves
+    (tests/scripts/sharded_ensemble.py runs the shrinking batch itself)."""
+    from jaxgran.protocol.ahead import SHRINK_MIN_DISKS
+
     _, results = straight
+    assert results.header["n"] < SHRINK_MIN_DISKS
     evaluations = np.asarray(results.header["evaluations"])
     idle = np.asarray(results.header["idle_evaluations"])
-    first = int(np.argmin(evaluations))
-    assert evaluations[first] < evaluations[1 - first]
-    # it idled in no chunk: the chunk in which it finished ended with it
-    assert idle[first] == 0
+    assert evaluations[0] == evaluations[1]
+    first = int(np.argmax(idle))  # the member that finished first idled in the tail
+    assert idle[first] > 0 and idle[1 - first] == 0
 
 
 @pytest.mark.integration

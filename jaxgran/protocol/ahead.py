@@ -3,14 +3,18 @@
 The driver (:func:`jaxgran.protocol.drive.drive`) runs each chunk on the members still
 going, padded to a power of two, so an ensemble of 10 runs batches of 10, 8, 4, 2 and 1
 member as its members finish, and each size is its own program (which takes the running
-members' rows, runs the chunk on them and puts them back). Compiled on demand, each
-costs the run a pause of 4-5 s at 10 x 256 disks (docs/performance.md, section 2b),
-about a quarter of a cold cycle 1. :class:`ChunkPrograms` compiles the smaller sizes in
-one background thread while the chunks run, on whatever share of the cores the chunks
-leave (measured: docs/performance.md, section 2b). A chunk then uses the program
-compiled for its arguments' shapes if there is one (waiting for it if it is still being
-compiled), and otherwise calls the ``jit`` function as before. The program is the same
-lowering with the same compiler options, so the bits are the same either way.
+members' rows, runs the chunk on them and puts them back). :class:`ChunkPrograms`
+compiles the smaller sizes in one background thread while the chunks run, on whatever
+share of the cores the chunks leave. A chunk then uses the program compiled for its
+arguments' shapes if there is one (waiting for it if it is still being compiled), and
+otherwise calls the ``jit`` function as before. The program is the same lowering with the
+same compiler options, so the bits are the same either way.
+
+Members of fewer than :data:`SHRINK_MIN_DISKS` disks keep the batch whole instead. Their
+chunks are short, so the tail begins while the smaller sizes still compile, starved by
+the chunks, and the run then waits for them one after the other (at 10 x 256 disks on the
+2 cores, a cold cycle 1 took 64 s shrinking against 37 s whole: docs/performance.md,
+section 2b).
 """
 
 from __future__ import annotations
@@ -108,7 +112,7 @@ class ChunkPrograms:
     def _schedule(self, params, members, steps, below: int):
         spec_params = _specs(params, self._sharding)
         spec_members = _specs(members, self._sharding)
-        for k in batch_sizes(_size(members), self._blocks):
+        for k in batch_sizes(_size(members), self._blocks, disks(members)):
             if k >= below:
                 continue
             spec_keep = jax.ShapeDtypeStruct((k,), jnp.int32, sharding=self._keep_sharding)
@@ -140,12 +144,31 @@ def _lowest_priority():
         pass
 
 
-def batch_sizes(size: int, blocks: int = 1) -> list[int]:
+#: Members of fewer disks than this keep the batch whole to the end: below it, compiling a
+#: smaller batch costs a run more than the finished members' force evaluations it saves.
+#: Measured on the 2-core machine, 10 members on two devices, damped regime, a cold
+#: process (docs/performance.md, section 2b): at 256 disks the shrinking batch took cycle 1
+#: 64.3 s against 36.7 s whole (its trained cycles 14.9 s against 17.2 s); at 1024 it is
+#: even on cycle 1 and 13 % faster on a trained cycle.
+SHRINK_MIN_DISKS = 1024
+
+
+def batch_sizes(size: int, blocks: int = 1, disks: int | None = None) -> list[int]:
     """The batches a run of ``size`` members spread over ``blocks`` devices may shrink to
     (:func:`jaxgran.protocol.drive.running_batch`), largest first: ``blocks`` times each
-    power of two below ``size / blocks``."""
+    power of two below ``size / blocks``; none for members of fewer than
+    :data:`SHRINK_MIN_DISKS` ``disks`` (None: any size)."""
+    if disks is not None and disks < SHRINK_MIN_DISKS:
+        return []
     per = size // blocks
     return [blocks << j for j in reversed(range(max(per - 1, 0).bit_length())) if 1 << j < per]
+
+
+def disks(members) -> int | None:
+    """The disks of each member of a batch of in-flight members (None for another pytree,
+    as the tests' stand-in chunks)."""
+    system = getattr(members, "system", None)
+    return None if system is None else int(system.particles.radius.shape[-1])
 
 
 def _size(tree) -> int:

@@ -24,7 +24,7 @@ from jaxgran import status as st
 from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
-from jaxgran.protocol.ahead import ChunkPrograms
+from jaxgran.protocol import ahead
 from jaxgran.protocol.inflight import IDLE, Chunk, Member, init_member, run_chunk
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
@@ -35,13 +35,13 @@ CHUNK_ITERATIONS = 4000
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled_chunk(model, pair_fns, relax_config, protocol) -> ChunkPrograms:
+def _compiled_chunk(model, pair_fns, relax_config, protocol) -> ahead.ChunkPrograms:
     run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol)
-    return ChunkPrograms(jit(run), jit(_on_rows(run)))
+    return ahead.ChunkPrograms(jit(run), jit(_on_rows(run)))
 
 
 @functools.lru_cache(maxsize=None)
-def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh) -> ChunkPrograms:
+def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh) -> ahead.ChunkPrograms:
     """The chunk of an ensemble spread over ``mesh``: every device runs its own
     ``while_loop`` over its own members (``shard_map``), so the loop's batch-wide tests
     (whether to rebuild, whether any member needs the protocol's rarer work, whether the
@@ -58,7 +58,7 @@ def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh) -> ChunkProgra
         return Chunk(members=local(p, m, steps), iteration=jnp.zeros((), jnp.int32))
 
     sharding = NamedSharding(mesh, spec)
-    return ChunkPrograms(jit(whole), jit(_on_rows(whole, sharding)), sharding)
+    return ahead.ChunkPrograms(jit(whole), jit(_on_rows(whole, sharding)), sharding)
 
 
 def _on_rows(run, sharding=None):
@@ -255,7 +255,8 @@ def running_batch(protocol, params, members: Member, going=None):
     """The members the next chunk runs (indices), or None for all of them.
 
     Those still going (:func:`going_members`, or ``going`` if given) and, to make a
-    power of two (capped at the ensemble's size), the first finished ones; sorted. An
+    power of two (capped at the ensemble's size), the first finished ones; sorted.
+    Members of fewer than :data:`jaxgran.protocol.ahead.SHRINK_MIN_DISKS` disks run whole. An
     ensemble spread over D devices runs D blocks of a power of two each (capped at its
     members per device): the going members dealt round the blocks in turn, so no device
     holds more than one more of them than another, each block padded with finished ones.
@@ -266,7 +267,9 @@ def running_batch(protocol, params, members: Member, going=None):
     blocks = _device_count(members)
     count = int(going.sum())
     per_block = -(-count // blocks)
-    width = min(size // blocks, 1 << max(per_block - 1, 0).bit_length())
+    # the narrowest block width a batch size of ``batch_sizes`` offers (or every member)
+    sizes = ahead.batch_sizes(size, blocks, ahead.disks(members))
+    width = min([k // blocks for k in sizes if k // blocks >= per_block] + [size // blocks])
     if count == 0 or width * blocks == size:
         return None
     on, done = np.flatnonzero(going), list(np.flatnonzero(~going))

@@ -15,7 +15,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
-from jaxgran.protocol import drive  # noqa: E402
+from jaxgran.protocol import ahead, drive  # noqa: E402
 from jaxgran.pytrees import replace  # noqa: E402
 from jaxgran.protocol.ensemble import prepare_ensemble  # noqa: E402
 from jaxgran.relax import relax_batch  # noqa: E402
@@ -60,6 +60,7 @@ def main():
         protocol=dict(p_max=2.0, strain_step=1e-3, n_cycles=1),
         output=dict(snapshots=False, figures=False)))
     widths, running_batch = [], drive.running_batch
+    ahead.SHRINK_MIN_DISKS = 0  # these small members shrink too (the mechanism under test)
 
     def recorded(*args):
         keep = running_batch(*args)
