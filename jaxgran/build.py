@@ -21,7 +21,8 @@ from jaxgran.integrate import critical_time_step
 from jaxgran.packing import Packing, bidisperse_radii, polydisperse_radii, random_packings
 from jaxgran.particles import make_particles
 from jaxgran.protocol.cycle import build_training
-from jaxgran.protocol.ensemble import prepare_ensemble, stack
+from jaxgran.protocol.ensemble import prepare_ensemble
+from jaxgran.pytrees import stack
 from jaxgran.protocol.perturbation import AcousticPerturbation
 from jaxgran.protocol.readout import MemoryReadout, readout_members
 from jaxgran.protocol.training import LoadingProtocol

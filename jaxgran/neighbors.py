@@ -44,7 +44,7 @@ from jax_md import partition
 from jaxgran.compiler import jit
 from jaxgran.pair_ops import (canonical_pairs, compact_pairs, fan_in_table, fan_in_width,
                               most_ends, remap_history, within_reach)
-from jaxgran.pytrees import pytree_dataclass
+from jaxgran.pytrees import pytree_dataclass, stack
 from jaxgran.jax_md_lists import lists_at_one_capacity, neighbor_fns
 from jaxgran.wall_list import (WallList, allocate_wall_lists, build_wall_list, walls_at,
                                walls_moved)
@@ -210,7 +210,7 @@ class PairListFns:
                         [jax.tree_util.tree_map(lambda a, k=k: a[k], walls) for k in range(size)])
         lists = self._allocate_members([positions[k] for k in range(size)], radii,
                                        list(previous), room, history_dtype, member_walls)
-        return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lists)
+        return stack(lists)
 
     def _allocate_members(self, positions, radii, previous, room, history_dtype, walls):
         positions = [jnp.asarray(x) for x in positions]

@@ -27,6 +27,26 @@ def replace(obj, **changes):
     return dataclasses.replace(obj, **changes)
 
 
+def stack(trees):
+    """Stack a list of identically structured pytrees along a new leading axis.
+
+    Leaves are stacked with numpy on the host and put on the device with ``device_put``,
+    which compiles nothing; ``jnp.stack`` would compile one small program per leaf shape (a
+    cold 10 x 256 run compiled 13 of them). A leaf that is weakly typed in any tree is stacked with
+    ``jnp.stack``, which keeps its weak type, so the result is the same array either way.
+    """
+    import jax.numpy as jnp
+    import numpy as np
+
+    def one(*xs):
+        if any(getattr(x, "weak_type", False) for x in xs):
+            return jnp.stack(xs)
+        return jax.device_put(np.stack([np.asarray(x) for x in xs]))  # jnp.asarray would
+        # compile a program (lax.stage) per shape
+
+    return jax.tree_util.tree_map(one, *trees)
+
+
 def select(mask, new, old):
     """Per-member choice between two stacked pytrees: ``new`` where ``mask`` (shape (B,))."""
     import jax.numpy as jnp

@@ -102,5 +102,17 @@ def shard_ensemble(tree, mesh: Mesh):
                          f"multiple of {size} members, or {len(usable_devices(count, range(size)))} "
                          "devices (jaxgran.sharding.usable_devices)")
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
-    return jax.tree_util.tree_map(
-        lambda x: jax.device_put(x, sharding) if hasattr(x, "shape") else x, tree)
+    return jax.tree_util.tree_map(lambda x: _put(x, sharding), tree)
+
+
+def _put(x, sharding):
+    """``x`` split over ``sharding``'s devices. An array on one device goes through host
+    memory: ``device_put`` would slice it with one compiled program per leaf shape (a cold
+    10 x 256 run compiled 23 of them). Weakly typed arrays keep that path (and their weak
+    type)."""
+    if not hasattr(x, "shape"):
+        return x
+    if (isinstance(x, jax.Array) and not x.weak_type and len(x.sharding.device_set) == 1
+            and len(sharding.device_set) > 1):
+        x = np.asarray(x)
+    return jax.device_put(x, sharding)

@@ -6,17 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran.pytrees import replace
+from jaxgran.pytrees import replace, stack
 from jaxgran.integrate import initial_state_batch
 from jaxgran.neighbors import PairList
 from jaxgran.packing import Packing, pair_list_fns
 from jaxgran.state import Dissipation, System
 from jaxgran.wall_list import no_wall_list
-
-
-def stack(trees):
-    """Stack a list of identically structured pytrees along a new leading axis."""
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
 def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin: float = 0.1,
@@ -59,7 +54,7 @@ def prepare_ensemble(model, params, packings: list[Packing], *, dtype=None, skin
     system = stack(systems)
     lists = pair_fns.allocate_batch(positions, walls=system.walls,
                                     radius=[p.radius for p in packings])
-    return pair_fns, system, initial_state_batch(model, system, jnp.stack(positions), lists)
+    return pair_fns, system, initial_state_batch(model, system, stack(positions), lists)
 
 
 def state_arrays(system, state) -> dict:
