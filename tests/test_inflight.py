@@ -152,6 +152,35 @@ def test_chunk_boundaries_change_nothing(reference):
             np.testing.assert_array_equal(rows[key][b], reference[key][a], err_msg=key)
 
 
+@pytest.mark.integration  # two one-cycle runs, ~25 s
+def test_a_whole_batch_runs_on_when_a_member_finishes():
+    # Members of fewer than SHRINK_MIN_DISKS disks keep the batch whole, so a member that
+    # finishes does not end the chunk: under shard_map each device ends its own loop, and
+    # one whose member finished would idle for the rest of the other's chunk. A chunk
+    # ends with some members idle and others running only when a buffer is full (one
+    # cycle fills no turning-point buffer). The rows are those of short chunks.
+    from jaxgran.protocol.drive import ROW_CAPACITY
+    from jaxgran.protocol.inflight import IDLE
+
+    loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
+    model, pair_fns, config, system, state = _setup([0, 1])
+    short = run_cycles(model, pair_fns, config, loading, system, state,
+                       chunk_iterations=500)[2]
+    ends = []
+    rows = run_cycles(model, pair_fns, config, loading, system, state,
+                      chunk_iterations=10**7, on_chunk=lambda m, r: ends.append(
+                          (np.asarray(m.phase) == IDLE, np.asarray(m.row_count),
+                           np.asarray(m.idle_evaluations))))[2]
+    assert ends[-1][2].max() > 0  # one member finished first and waited for the other
+    for idle, row_count, _ in ends:
+        if idle.any() and not idle.all():
+            assert (row_count == ROW_CAPACITY).any()
+    for m in (0, 1):
+        a, b = short["member"] == m, rows["member"] == m
+        for key in ("phi", "pressure", "slip", "iterations", "displacement", "status"):
+            np.testing.assert_array_equal(rows[key][b], short[key][a], err_msg=key)
+
+
 @pytest.mark.integration  # an overflow replayed, ~60 s
 def test_overflow_is_reallocated_and_replayed_exactly():
     # lists allocated with no head-room at a loose start overflow as it is compressed

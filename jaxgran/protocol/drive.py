@@ -35,20 +35,24 @@ CHUNK_ITERATIONS = 4000
 
 
 @functools.lru_cache(maxsize=None)
-def _compiled_chunk(model, pair_fns, relax_config, protocol) -> ahead.ChunkPrograms:
-    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol)
+def _compiled_chunk(model, pair_fns, relax_config, protocol,
+                    end_at_finish=True) -> ahead.ChunkPrograms:
+    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol,
+                            end_at_finish=end_at_finish)
     return ahead.ChunkPrograms(jit(run), jit(_on_rows(run)))
 
 
 @functools.lru_cache(maxsize=None)
-def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh) -> ahead.ChunkPrograms:
+def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh,
+                   end_at_finish=True) -> ahead.ChunkPrograms:
     """The chunk of an ensemble spread over ``mesh``: every device runs its own
     ``while_loop`` over its own members (``shard_map``), so the loop's batch-wide tests
     (whether to rebuild, whether any member needs the protocol's rarer work, whether the
     chunk goes on) are each device's own, with no cross-device reduction per iteration.
     None of them changes what a member computes (:mod:`jaxgran.protocol.inflight`); a
     device whose members stop early waits at the chunk's end."""
-    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol)
+    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol,
+                            end_at_finish=end_at_finish)
     spec = PartitionSpec(mesh.axis_names)
     local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
                           in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
@@ -210,11 +214,14 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
         seen the chunk, so the finished work can be saved).
       Exception: a protocol's own error (``protocol.error``).
     """
+    # a batch that never shrinks need not end its chunks when a member finishes
+    shrinks = bool(ahead.batch_sizes(members.phase.shape[0], _device_count(members),
+                                     ahead.disks(members)))
     if _spread(members):
         fn = _sharded_chunk(model, pair_fns, relax_config, protocol,
-                            members.phase.sharding.mesh)
+                            members.phase.sharding.mesh, shrinks)
     else:
-        fn = _compiled_chunk(model, pair_fns, relax_config, protocol)
+        fn = _compiled_chunk(model, pair_fns, relax_config, protocol, shrinks)
     try:
         return _drive(fn, protocol, pair_fns, relax_config, params, members,
                       jnp.asarray(chunk_iterations, jnp.int32), on_chunk)

@@ -356,10 +356,16 @@ def _shake(model, relaxer, protocol, params, m: Member, state, pairs, drifted, d
 
 
 def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
-              max_iterations) -> Chunk:
+              max_iterations, *, end_at_finish: bool = True) -> Chunk:
     """Iterate the members until ``max_iterations``, all idle, a member finished (idle
-    after running), a buffer full, an overflow or an error (jit-able; ``max_iterations``
-    is a leaf)."""
+    after running; only with ``end_at_finish``), a buffer full, an overflow or an error
+    (jit-able; ``max_iterations`` is a leaf).
+
+    ``end_at_finish`` (static) is for a driver that changes the batch when a member
+    finishes. A batch that stays whole runs on: under ``shard_map`` each device ends its
+    own loop, so a device whose member finished would otherwise wait, idle, for the rest
+    of the other devices' chunk. What a member computes does not depend on where the
+    chunks end."""
     wake = ((members.phase == IDLE) & (members.error == NO_ERROR)
             & jax.vmap(protocol.active)(params, members.pstate))
     members = replace(members, phase=jnp.where(wake, MOVE, members.phase).astype(jnp.int32),
@@ -375,10 +381,10 @@ def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
         # a member that finishes ends the chunk, so that the host's batch of running
         # members (protocol.drive) changes at the same iteration whatever the chunk size
         finished = started & (m.phase == IDLE)
-        return ((c.iteration < max_iterations) & jnp.any(m.phase != IDLE)
-                & jnp.all(m.row_count < rows) & jnp.all(m.turn_count < turns)
-                & ~jnp.any(m.loop.state.pairs.overflow) & ~jnp.any(m.error != NO_ERROR)
-                & ~jnp.any(finished))
+        go = ((c.iteration < max_iterations) & jnp.any(m.phase != IDLE)
+              & jnp.all(m.row_count < rows) & jnp.all(m.turn_count < turns)
+              & ~jnp.any(m.loop.state.pairs.overflow) & ~jnp.any(m.error != NO_ERROR))
+        return go & ~jnp.any(finished) if end_at_finish else go
 
     def body(c: Chunk):
         return Chunk(members=iterate(model, pair_fns, relaxer, protocol, params, c.members),
