@@ -7,8 +7,8 @@ Two ratios, each measured in one run of this script (issue 4, goals 1 and 2):
    ``--members`` (10) configurations of ``--n`` (1000) disks at Phi ~ 0.84 between four
    frictional walls (Hertz-Mindlin, mu = 0.3, small random velocities).
 
-   * jaxgran: ``verlet_step_batch`` (one rebuild decision for the batch) under
-     ``lax.scan``, on one CPU device and sharded over two (``jaxgran.sharding``; this
+   * jaxgran: ``verlet_steps_batch`` (one rebuild decision for the batch, taken outside
+     the step: ``jaxgran.steps``), on one CPU device and sharded over two (``jaxgran.sharding``; this
      script asks XLA for two host devices), float64 and float32. Compilation excluded.
    * LAMMPS 2025 (``pip install "lammps[mpi]"``): the same configurations written with
      ``jaxgran.io.lammps.write_data`` and run with the input of

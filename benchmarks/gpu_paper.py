@@ -3,7 +3,7 @@
 Runs ``experiments/paper.toml`` (10 x 4000 disks, mu = 0.1, 50 cycles) or its first
 ``--cycles`` cycles, timed, into ``--out``; then prints the wall time per cycle, the FIRE
 iterations, particle-iterations per second of the protocol, the MD throughput of
-``verlet_step_batch`` on the same ensemble size, and an extrapolation to the full 50
+``verlet_steps_batch`` on the same ensemble size, and an extrapolation to the full 50
 cycles. Everything goes to ``--out/gpu_report.json`` as well.
 
 The goal is the full preset in under 15 minutes on one H100. On the CPU the same script

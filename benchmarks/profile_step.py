@@ -5,8 +5,10 @@ Each stage is timed on its own in a jitted ``lax.fori_loop`` over a stacked ense
 accumulation onto the disks (fan-in gathers); the wall contacts alone; the whole
 ``compute_forces`` with only what a step uses, and with every diagnostic (stress,
 energies, counts); the skin check; a forced rebuild of the pair list with the history
-remap; and a full batched Verlet step (``verlet_step_batch``) against plain ``vmap`` of
-``verlet_step`` (which rebuilds every member at every step). Differences between
+remap; and a full batched Verlet step (``verlet_step_batch``, in a scan) against plain
+``vmap`` of ``verlet_step`` (which rebuilds every member at every step) and against the
+nested loops of ``verlet_steps_batch`` (the rebuild outside the step), which the
+library's MD runs. Differences between
 consecutive stages are what each stage costs. Every stage's loop moves the positions and
 the velocities (by ~1e-30 of its carry), so that XLA cannot hoist the velocity gathers
 out of the loop; before 2026-12-23 only the positions moved and the stages undercounted.
@@ -154,6 +156,9 @@ def main():
             return jg.verlet_step_batch(model, pair_fns, sy, s, dt)[0], None
         return jax.lax.scan(body, st, None, length=k_iter)[0]
 
+    def nested_steps(sy, st):
+        return jg.verlet_steps_batch(model, pair_fns, sy, st, k_iter, dt)[0]
+
     def vmapped_step(sy, st):
         def body(s, _):
             return jax.vmap(lambda a, c: jg.verlet_step(model, pair_fns, a, c, dt)[0])(sy, s), None
@@ -171,6 +176,7 @@ def main():
         ("forced rebuild + history remap", looped(rebuild)),
         ("verlet_step_batch (full step)", batched_step),
         ("vmap(verlet_step) (rebuilds always)", vmapped_step),
+        ("verlet_steps_batch (nested loops)", nested_steps),
     ]
     print(f"{'stage':38s} {'ms per call':>12s} {'particle-its/s':>15s}")
     chosen = {int(k) for k in args.stages.split(",") if k}

@@ -3,7 +3,7 @@
 * **N sweep** (one configuration, one device): cost per particle-step from N = 256 to
   16384; with neighbour lists and no O(N^2) anywhere it should stay near its best value
   (issue 4 asks for within 1.5x).
-* **B sweep** (N = 1000): throughput of ``verlet_step_batch`` for B = 1 ... 64 members,
+* **B sweep** (N = 1000): throughput of ``verlet_steps_batch`` for B = 1 ... 64 members,
   sharded over every CPU device XLA was given (this script asks for two), until the
   memory bandwidth binds.
 

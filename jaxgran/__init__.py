@@ -11,6 +11,7 @@ Layout (one responsibility per module):
   neighbors  half pair lists over jax-md with history remapped by pair key
   forces     total forces, torques, wall forces, stress and energies of one configuration
   integrate  velocity Verlet, critical time step
+  steps      many Verlet steps in one loop, the list's rebuild outside the step
   relax/     FIRE and damped MD as start/move/land functions, their loops, criteria
   stress     Love–Weber stress, pressure, packing fraction
   engine     host drivers: overflow reallocation, status -> errors
@@ -52,6 +53,7 @@ _EXPORTS = {
     **dict.fromkeys(["check_time_step", "critical_time_step", "initial_state",
                      "velocity_verlet", "verlet_step", "verlet_step_batch"],
                     "jaxgran.integrate"),
+    **dict.fromkeys(["verlet_steps", "verlet_steps_batch"], "jaxgran.steps"),
     **dict.fromkeys(["PairList", "PairListFns"], "jaxgran.neighbors"),
     **dict.fromkeys(["Packing", "bidisperse_radii", "far_walls", "pair_list_fns",
                      "polydisperse_radii",

@@ -20,10 +20,11 @@ from jaxgran.pytrees import replace
 from jaxgran.checks import pair_list_overlap
 from jaxgran.contact import ContactModel
 from jaxgran.forces import ForceResult
-from jaxgran.integrate import check_time_step, critical_time_step, verlet_step
+from jaxgran.integrate import check_time_step, critical_time_step
 from jaxgran.neighbors import Capacity, PairList, PairListFns
 from jaxgran.relax import FireConfig, RelaxResult, relax_batch, relax_one, uses_dashpots
 from jaxgran.state import State, System
+from jaxgran.steps import verlet_steps
 from jaxgran import status as st
 
 MAX_REALLOCATIONS = 8
@@ -165,10 +166,7 @@ def regrow(pair_fns: PairListFns, state_in: State, overflowed: PairList) -> Pair
 @functools.lru_cache(maxsize=None)
 def _compiled_chunk(model, pair_fns, steps: int, record: tuple):
     def chunk(system, state, dt, global_damping):
-        def body(s, _):
-            s, result = verlet_step(model, pair_fns, system, s, dt, global_damping)
-            return s, {name: getattr(result, name) for name in record}
-        return jax.lax.scan(body, state, None, length=steps)
+        return verlet_steps(model, pair_fns, system, state, steps, dt, global_damping, record)
     return jit(chunk)
 
 
@@ -177,8 +175,9 @@ def simulate(model: ContactModel, pair_fns: PairListFns, system: System, state: 
              record_every: int | None = None, overlap: float = 1e-2, record=()):
     """Run ``n_steps`` of velocity Verlet, recording a snapshot every ``record_every``.
 
-    Each chunk of ``record_every`` steps is one compiled ``lax.scan``; a chunk whose list
-    overflowed is redone from its start with a larger list.
+    Each chunk of ``record_every`` steps is one compiled loop
+    (:func:`jaxgran.steps.verlet_steps`); a chunk whose list overflowed is redone from its
+    start with a larger list.
 
     Args:
       record: names of :class:`~jaxgran.forces.ForceResult` fields to keep at every step

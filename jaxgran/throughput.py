@@ -20,6 +20,7 @@ import jaxgran as jg
 from jaxgran.pytrees import replace
 from jaxgran.protocol.ensemble import prepare_ensemble
 from jaxgran.sharding import ensemble_mesh, shard_ensemble
+from jaxgran.steps import verlet_steps_batch
 
 __all__ = ["LAW", "SKIN", "dense_packings", "initial_velocities", "time_step",
            "jaxgran_throughput"]
@@ -64,9 +65,7 @@ def jaxgran_throughput(packings, velocities, dt, steps, dtype, devices, skin=SKI
 
     @jit
     def md(system, state):
-        def body(s, _):
-            return jg.verlet_step_batch(model, pair_fns, system, s, dt)[0], None
-        return jax.lax.scan(body, state, None, length=steps)[0]
+        return verlet_steps_batch(model, pair_fns, system, state, steps, dt)[0]
 
     final = jax.block_until_ready(md(system, state))  # compile
     best = np.inf
