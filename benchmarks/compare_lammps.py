@@ -8,8 +8,11 @@ Two ratios, each measured in one run of this script (issue 4, goals 1 and 2):
    frictional walls (Hertz-Mindlin, mu = 0.3, small random velocities).
 
    * jaxgran: ``verlet_steps_batch`` (one rebuild decision for the batch, taken outside
-     the step: ``jaxgran.steps``), on one CPU device and sharded over two (``jaxgran.sharding``; this
-     script asks XLA for two host devices), float64 and float32. Compilation excluded.
+     the step: ``jaxgran.steps``), on one CPU device and sharded over two
+     (``jaxgran.sharding``; this script asks XLA for two host devices), float64 and
+     float32; and, as LAMMPS's two serial processes, float64 in two processes of half the
+     members each, one per core, timed together (``jaxgran.throughput.split_throughput``).
+     Compilation excluded.
    * LAMMPS 2025 (``pip install "lammps[mpi]"``): the same configurations written with
      ``jaxgran.io.lammps.write_data`` and run with the input of
      ``granular_input_script(..., walls=True, n_steps=S)`` (documented line by line there:
@@ -80,6 +83,7 @@ from jaxgran.throughput import (  # noqa: E402
     dense_packings,
     initial_velocities,
     jaxgran_throughput,
+    split_throughput,
     time_step,
 )
 
@@ -178,16 +182,27 @@ def throughput(args):
                                             skin=args.skin)
             print(f"  {name:36s} {rows[name]['rate']:10.3e} particle-steps/s "
                   f"({rows[name]['rebuilds']} rebuilds)", flush=True)
+    if len(devices) > 1:  # as LAMMPS's two serial processes: one process per core
+        name = f"jaxgran float64, {len(devices)} processes"
+        rows[name] = split_throughput(args.n, args.members, args.steps, args.skin,
+                                      parts=len(devices))
+        print(f"  {name:36s} {rows[name]['rate']:10.3e} particle-steps/s "
+              f"({rows[name]['rebuilds']} rebuilds)", flush=True)
     if not args.no_lammps:
         for name, r in lammps_throughput(packings, velocities, dt, args.steps,
                                               args.skin).items():
             rows[f"LAMMPS {name}"] = r
             print(f"  {'LAMMPS ' + name:36s} {r['rate']:10.3e} particle-steps/s", flush=True)
         best_lammps = max(v["rate"] for k, v in rows.items() if k.startswith("LAMMPS"))
-        best_f64 = max(v["rate"] for k, v in rows.items() if "float64" in k)
-        best_f32 = max(v["rate"] for k, v in rows.items() if "float32" in k)
-        print(f"  ratio jaxgran/LAMMPS (best of each, float64): {best_f64 / best_lammps:.2f}; "
-              f"float32: {best_f32 / best_lammps:.2f}")
+        one_process = {k: v for k, v in rows.items() if "device" in k}
+        best_f64 = max(v["rate"] for k, v in one_process.items() if "float64" in k)
+        best_f32 = max(v["rate"] for k, v in one_process.items() if "float32" in k)
+        print(f"  ratio jaxgran/LAMMPS (best of each, float64, jaxgran in one process): "
+              f"{best_f64 / best_lammps:.2f}; float32: {best_f32 / best_lammps:.2f}")
+        split = [v["rate"] for k, v in rows.items() if "processes" in k]
+        if split:
+            print(f"  ratio with jaxgran in one process per core, as LAMMPS's two serial "
+                  f"processes (float64): {max(split) / best_lammps:.2f}")
     return rows
 
 

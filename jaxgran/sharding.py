@@ -105,6 +105,15 @@ def shard_ensemble(tree, mesh: Mesh):
     return jax.tree_util.tree_map(lambda x: _put(x, sharding), tree)
 
 
+def per_device(fn, mesh: Mesh):
+    """``fn`` (stacked ensembles in, stacked ensembles out, every leaf with the members on
+    axis 0) run by each device of ``mesh`` on its own members (``shard_map``), with no
+    cross-device communication: what ``fn`` decides for its batch (a rebuild, a
+    ``lax.map`` over its members) is each device's own."""
+    spec = PartitionSpec(mesh.axis_names)
+    return jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
+
+
 def _put(x, sharding):
     """``x`` split over ``sharding``'s devices. An array on one device goes through host
     memory: ``device_put`` would slice it with one compiled program per leaf shape (a cold

@@ -32,7 +32,7 @@ from jaxgran.integrate import drift, evaluate, kick, verlet_step, verlet_step_ba
 from jaxgran.pytrees import pytree_dataclass, replace
 from jaxgran.state import State, System
 
-__all__ = ["verlet_steps", "verlet_steps_batch"]
+__all__ = ["verlet_steps", "verlet_steps_batch", "verlet_steps_each"]
 
 
 @pytree_dataclass
@@ -95,6 +95,22 @@ def verlet_steps_batch(model, pair_fns, system: System, state: State, steps: int
         return jnp.any(jax.vmap(pair_fns.needs_rebuild)(position, s.pairs, system.walls))
 
     return _nested(full, kept, needs, state, steps, tuple(record))
+
+
+def verlet_steps_each(model, pair_fns, system: System, state: State, steps: int, dt,
+                      global_damping=0.0) -> State:
+    """``steps`` steps of every member of a stacked ensemble, one member after another
+    (``lax.map`` of :func:`verlet_steps`): the final states.
+
+    For MD of independent members on a CPU, where a member's arrays stay in the core's
+    cache for all its steps, and a batch's do not: 10 x 1000 disks on two cores, one
+    process per core, 9.2e6 and 11.4e6 particle-steps/s as batches of five against 13.5e6
+    and 15.0e6 member by member (docs/performance.md section 3a). Each member rebuilds its
+    own list, which changes nothing it computes."""
+    def one(member):
+        sy, st = member
+        return verlet_steps(model, pair_fns, sy, st, steps, dt, global_damping)[0]
+    return jax.lax.map(one, (system, state))
 
 
 def _nested(full, kept, needs, state, steps: int, record: tuple):

@@ -94,3 +94,15 @@ def test_a_list_that_rebuilds_at_every_step_takes_every_step(scene):
                                                  radius=system.particles.radius))
     out, _ = jax.jit(lambda s: verlet_steps(model, always, system, s, 50, dt))(start)
     assert int(out.pairs.rebuilds) == 50
+
+
+def test_member_by_member_steps_each_member_as_alone(scene):
+    model, pair_fns, system, state = scene[:4]
+    dt = scene[4]
+    systems = stack([system, system])
+    states = stack([state, _moving(state, 2)])
+    each = jax.jit(lambda s: jg.verlet_steps_each(model, pair_fns, systems, s, 200, dt))(states)
+    for k, alone in enumerate([state, _moving(state, 2)]):
+        ref, _ = jax.jit(lambda s: verlet_steps(model, pair_fns, system, s, 200, dt))(alone)
+        _same(jax.tree_util.tree_map(lambda x: x[k], each), ref)
+    assert int(each.pairs.rebuilds[1]) != int(each.pairs.rebuilds[0])  # their own lists
