@@ -60,7 +60,7 @@ import numpy as np  # noqa: E402
 
 import jaxgran as jg  # noqa: E402
 from jaxgran.build import build_packings  # noqa: E402
-from jaxgran.protocol import ahead  # noqa: E402
+from jaxgran.protocol import ahead, drive  # noqa: E402
 
 REGIMES = {
     "kind": dict(contact=dict(gamma_n=50.0, gamma_t=25.0, mu_wall=0.0), p_max=2.0),
@@ -158,11 +158,19 @@ def main():
     parser.add_argument("--shrink-min-disks", type=int, default=None,
                         help="members of at least this many disks leave the batch as they "
                              "finish (default: jaxgran.protocol.ahead.SHRINK_MIN_DISKS; 0: "
-                             "always, as before 2026-12-24 evening)")
+                             "always, as before 2026-12-24 evening; with --batch)")
+    parser.add_argument("--batch", action="store_true",
+                        help="run jaxgran's members as one batch, an accelerator's way "
+                             "(default on a CPU: each member in turn through each chunk, "
+                             "jaxgran.protocol.drive.IN_TURN_PLATFORMS)")
     parser.add_argument("--json", help="also write the figures to this file")
     args = parser.parse_args()
     if args.shrink_min_disks is not None:
         ahead.SHRINK_MIN_DISKS = args.shrink_min_disks
+    if args.batch:
+        drive.IN_TURN_PLATFORMS = ()
+    schedule = (f"as one batch, which shrinks for members of >= {ahead.SHRINK_MIN_DISKS} disks"
+                if not drive.in_turn() else "each member in turn through each chunk")
     methods = [] if args.method == "none" else args.method.split(",")
     if not set(methods) <= {"fire", "fire-nodashpots", "damped"}:
         parser.error(f"--method {args.method}: give fire, fire-nodashpots, damped, a comma "
@@ -170,8 +178,7 @@ def main():
     configs = {m: configuration(args, m) for m in methods or ["fire"]}
     print(f"jaxgran {jg.__version__}, jax {jax.__version__}, {os.cpu_count()} cores; "
           f"{args.members} x {args.n} disks, {args.cycles} cycles, regime {args.regime}, "
-          f"jaxgran relaxation {args.method}; the batch shrinks for members of >= "
-          f"{ahead.SHRINK_MIN_DISKS} disks", flush=True)
+          f"jaxgran relaxation {args.method}, members {schedule}", flush=True)
     t = time.perf_counter()
     base = configs[(methods or ["fire"])[0]]  # the protocol and packings are the same for all
     packings = build_packings(base)

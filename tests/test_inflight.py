@@ -153,15 +153,19 @@ def test_chunk_boundaries_change_nothing(reference):
 
 
 @pytest.mark.integration  # two one-cycle runs, ~25 s
-def test_a_whole_batch_runs_on_when_a_member_finishes():
-    # Members of fewer than SHRINK_MIN_DISKS disks keep the batch whole, so a member that
+def test_a_whole_batch_runs_on_when_a_member_finishes(monkeypatch):
+    # As one batch (an accelerator's way; on a CPU members run in turn, so here
+    # IN_TURN_PLATFORMS is emptied), members of fewer than SHRINK_MIN_DISKS disks keep the
+    # batch whole, so a member that
     # finishes does not end the chunk: under shard_map each device ends its own loop, and
     # one whose member finished would idle for the rest of the other's chunk. A chunk
     # ends with some members idle and others running only when a buffer is full (one
     # cycle fills no turning-point buffer). The rows are those of short chunks.
+    from jaxgran.protocol import drive
     from jaxgran.protocol.drive import ROW_CAPACITY
     from jaxgran.protocol.inflight import IDLE
 
+    monkeypatch.setattr(drive, "IN_TURN_PLATFORMS", ())
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
     model, pair_fns, config, system, state = _setup([0, 1])
     short = run_cycles(model, pair_fns, config, loading, system, state,

@@ -293,19 +293,16 @@ def test_float32_with_a_tolerance_it_cannot_reach_warns():
         check_precision(TINY)
 
 
-def test_members_below_the_shrink_size_keep_the_batch_whole(straight):
-    """Members of fewer than SHRINK_MIN_DISKS disks (here 40) are evaluated to the end of
-    the slowest one: compiling a smaller batch would cost more than the tail it saves
-    (tests/scripts/sharded_ensemble.py runs the shrinking batch itself)."""
-    from jaxgran.protocol.ahead import SHRINK_MIN_DISKS
-
+def test_members_run_in_turn_on_a_cpu_and_none_idles(straight):
+    """On a CPU each member runs its own share of every chunk (drive.IN_TURN_PLATFORMS):
+    no force evaluation is spent on a member that has finished, and the members' counts
+    are their own (a batch would give every member the slowest one's count;
+    tests/test_inflight.py and tests/scripts/sharded_ensemble.py run the batch)."""
     _, results = straight
-    assert results.header["n"] < SHRINK_MIN_DISKS
     evaluations = np.asarray(results.header["evaluations"])
     idle = np.asarray(results.header["idle_evaluations"])
-    assert evaluations[0] == evaluations[1]
-    first = int(np.argmax(idle))  # the member that finished first idled in the tail
-    assert idle[first] > 0 and idle[1 - first] == 0
+    assert evaluations[0] != evaluations[1]
+    assert np.all(idle == 0)
 
 
 @pytest.mark.integration

@@ -40,26 +40,31 @@ def test_two_cpu_devices_give_the_results_of_one():
     # round-off.
     assert set(verdict["differing"]) <= {"[1].forces.boundary_stress"}
     assert all(r < 1e-12 for r in verdict["relative_difference"])
-    # The runner, [run].devices = 0 (both devices) against 1: the same steps, relaxation
-    # iterations and contacts; the loop areas to round-off (P comes from the stress sums).
-    assert verdict["runner_devices"] == [1, 2]
-    # both shrank the batch as members finished: 4, 2, 1 on one device; 4 and 2 (one
-    # member a device) on two
-    assert verdict["runner_widths"] == [[1, 2, 4], [2, 4]]
-    assert verdict["runner_rows_equal"]
+    # The runner, [run].devices = 0 (both devices) against 1, as one batch and with the
+    # members in turn (the CPU's way): the same steps, relaxation iterations and contacts
+    # in all four; the loop areas to round-off (P comes from the stress sums).
+    assert verdict["runner_devices"] == [1, 2, 1, 2]
+    # the batch shrank as members finished: 4, 2, 1 on one device; 4 and 2 (one member a
+    # device) on two; in turn, no batch is chosen (every chunk runs every member that is
+    # going), and no member idled
+    assert verdict["runner_widths"] == [[1, 2, 4], [2, 4], [], []]
+    assert verdict["runner_idle"][2:] == [0, 0] and verdict["runner_idle"][0] > 0
+    assert verdict["runner_rows_equal"] == [True] * 3
     # every row field bit for bit but the Love-Weber stress (its reductions are split by
     # batch size), which agrees to round-off
-    assert set(verdict["runner_differing"]) <= {"stress"}
+    assert all(set(d) <= {"stress"} for d in verdict["runner_differing"])
     assert verdict["runner_stress_difference"] < 1e-12
-    one, two = (np.array(a) for a in verdict["runner_area"])
+    one, *others = (np.array(a) for a in verdict["runner_area"])
     assert np.all(one > 0)
-    np.testing.assert_allclose(two, one, rtol=1e-10)
-    # lists regrown after an overflow on two devices (the batch shrinking after it), against
-    # one device: the same rows
-    capacity, grown = verdict["overflow_capacity"]
-    assert grown > capacity
+    for other in others:
+        np.testing.assert_allclose(other, one, rtol=1e-10)
+    # lists regrown after an overflow, on two devices against one, as a batch (shrinking
+    # after it) and in turn (a member that overflows ends its own loop; the chunk is
+    # replayed): the same rows
+    capacity, *grown = verdict["overflow_capacity"]
+    assert min(grown) > capacity
     assert verdict["overflow_widths"][1] == [2, 4]
-    assert set(verdict["overflow_differing"]) <= {"stress"}
+    assert all(set(d) <= {"stress"} for d in verdict["overflow_differing"])
     assert verdict["overflow_stress_difference"] < 1e-12
     # a memory readout (training then the readout leg) on both devices against one
     assert verdict["readout_devices"] == [1, 2]

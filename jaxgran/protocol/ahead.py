@@ -49,7 +49,7 @@ class ChunkPrograms:
       whole: ``jit`` function ``whole(params, members, steps)``; the first two arguments
         with a leading member axis.
       subset: ``jit`` function ``subset(params, members, keep, steps)``, ``keep`` a vector
-        of member indices.
+        of member indices; None for a run that never shrinks (nothing compiles ahead).
       sharding: for an ensemble spread over several devices, the sharding of its member
         axis (a ``NamedSharding``): the sizes are then the device count times a power of
         two, and the programs are compiled for arguments placed that way.
@@ -110,6 +110,8 @@ class ChunkPrograms:
         self._schedule(params, members, steps, _size(members))
 
     def _schedule(self, params, members, steps, below: int):
+        if self._subset is None:
+            return
         spec_params = _specs(params, self._sharding)
         spec_members = _specs(members, self._sharding)
         for k in batch_sizes(_size(members), self._blocks, disks(members)):

@@ -25,7 +25,8 @@ from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.protocol import ahead
-from jaxgran.protocol.inflight import IDLE, Chunk, Member, init_member, run_chunk
+from jaxgran.protocol.inflight import (IDLE, Chunk, Member, init_member, run_chunk,
+                                      run_chunk_each)
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
 
@@ -34,25 +35,53 @@ TURN_CAPACITY = 4
 CHUNK_ITERATIONS = 4000
 
 
-@functools.lru_cache(maxsize=None)
-def _compiled_chunk(model, pair_fns, relax_config, protocol,
-                    end_at_finish=True) -> ahead.ChunkPrograms:
-    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol,
-                            end_at_finish=end_at_finish)
-    return ahead.ChunkPrograms(jit(run), jit(_on_rows(run)))
+#: Platforms whose ensembles run their members in turn through each chunk
+#: (:func:`~jaxgran.protocol.inflight.run_chunk_each`) rather than as one batch. On a CPU a
+#: member alone keeps its arrays in the core's cache and no member is evaluated idle: 10 x
+#: 256 disks on two cores, damped regime, a cold cycle 1 in 15.0 and 20.9 s in turn
+#: against 24.2 and 30.0 s as a batch, and 10 x 1024 87 s against 99 s (docs/performance.md,
+#: section 2b). An accelerator wants the batch: one member is too small to fill it.
+IN_TURN_PLATFORMS = ("cpu",)
+
+
+def in_turn(members: Member | None = None) -> bool:
+    """Whether ``members`` (None: members on the default backend) run in turn through a
+    chunk (their devices' platform is one of :data:`IN_TURN_PLATFORMS`); otherwise as one
+    batch, which shrinks as members finish."""
+    devices = getattr(getattr(members, "phase", None), "sharding", None)
+    platforms = {d.platform for d in devices.device_set} if devices is not None else \
+        {jax.default_backend()}
+    return platforms <= set(IN_TURN_PLATFORMS)
+
+
+def _chunk(model, relax_config, pair_fns, protocol, each: bool, shrinks: bool):
+    """The chunk function: the members in turn (``each``), or as one batch whose chunks
+    end when a member finishes if the batch ``shrinks`` (and run on otherwise)."""
+    relaxer = method(model, relax_config)
+    if each:
+        return functools.partial(run_chunk_each, model, pair_fns, relaxer, protocol)
+    return functools.partial(run_chunk, model, pair_fns, relaxer, protocol,
+                             end_at_finish=shrinks)
 
 
 @functools.lru_cache(maxsize=None)
-def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh,
-                   end_at_finish=True) -> ahead.ChunkPrograms:
+def _compiled_chunk(model, pair_fns, relax_config, protocol, each=False,
+                    shrinks=True) -> ahead.ChunkPrograms:
+    run = _chunk(model, relax_config, pair_fns, protocol, each, shrinks)
+    return ahead.ChunkPrograms(jit(run), jit(_on_rows(run)) if shrinks else None)
+
+
+@functools.lru_cache(maxsize=None)
+def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh, each=False,
+                   shrinks=True) -> ahead.ChunkPrograms:
     """The chunk of an ensemble spread over ``mesh``: every device runs its own
-    ``while_loop`` over its own members (``shard_map``), so the loop's batch-wide tests
-    (whether to rebuild, whether any member needs the protocol's rarer work, whether the
-    chunk goes on) are each device's own, with no cross-device reduction per iteration.
-    None of them changes what a member computes (:mod:`jaxgran.protocol.inflight`); a
-    device whose members stop early waits at the chunk's end."""
-    run = functools.partial(run_chunk, model, pair_fns, method(model, relax_config), protocol,
-                            end_at_finish=end_at_finish)
+    ``while_loop`` (or its own members in turn) over its own members (``shard_map``), so
+    the loop's batch-wide tests (whether to rebuild, whether any member needs the
+    protocol's rarer work, whether the chunk goes on) are each device's own, with no
+    cross-device reduction per iteration. None of them changes what a member computes
+    (:mod:`jaxgran.protocol.inflight`); a device whose members stop early waits at the
+    chunk's end."""
+    run = _chunk(model, relax_config, pair_fns, protocol, each, shrinks)
     spec = PartitionSpec(mesh.axis_names)
     local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
                           in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
@@ -62,7 +91,8 @@ def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh,
         return Chunk(members=local(p, m, steps), iteration=jnp.zeros((), jnp.int32))
 
     sharding = NamedSharding(mesh, spec)
-    return ahead.ChunkPrograms(jit(whole), jit(_on_rows(whole, sharding)), sharding)
+    return ahead.ChunkPrograms(jit(whole), jit(_on_rows(whole, sharding)) if shrinks else None,
+                               sharding)
 
 
 def _on_rows(run, sharding=None):
@@ -187,8 +217,11 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
           chunk_iterations: int = CHUNK_ITERATIONS, on_chunk=None) -> Member:
     """Run the members until every one is idle.
 
-    Members that have finished (idle, and their protocol will not wake them) leave the
-    batch: each chunk runs on the members still going, padded with finished ones to the
+    On a CPU (:data:`IN_TURN_PLATFORMS`) each device runs its members in turn through
+    every chunk (:func:`~jaxgran.protocol.inflight.run_chunk_each`): a finished member
+    costs nothing, and there is no batch to shrink. Elsewhere the members run as one
+    batch, and members that have finished (idle, and their protocol will not wake them)
+    leave it: each chunk runs on the members still going, padded with finished ones to the
     next power of two (at most the ensemble's size), so a long run does not pay full-batch
     force evaluations for its slowest member's tail and compiles at most a few batch
     sizes (the smaller ones ahead, in a background thread: :mod:`jaxgran.protocol.ahead`).
@@ -214,28 +247,31 @@ def drive(model, pair_fns, relax_config, protocol, params, members: Member, *,
         seen the chunk, so the finished work can be saved).
       Exception: a protocol's own error (``protocol.error``).
     """
+    each = in_turn(members)
     # a batch that never shrinks need not end its chunks when a member finishes
-    shrinks = bool(ahead.batch_sizes(members.phase.shape[0], _device_count(members),
-                                     ahead.disks(members)))
+    shrinks = not each and bool(ahead.batch_sizes(members.phase.shape[0],
+                                                  _device_count(members), ahead.disks(members)))
     if _spread(members):
         fn = _sharded_chunk(model, pair_fns, relax_config, protocol,
-                            members.phase.sharding.mesh, shrinks)
+                            members.phase.sharding.mesh, each, shrinks)
     else:
-        fn = _compiled_chunk(model, pair_fns, relax_config, protocol, shrinks)
+        fn = _compiled_chunk(model, pair_fns, relax_config, protocol, each, shrinks)
     try:
         return _drive(fn, protocol, pair_fns, relax_config, params, members,
-                      jnp.asarray(chunk_iterations, jnp.int32), on_chunk)
+                      jnp.asarray(chunk_iterations, jnp.int32), on_chunk, shrinks)
     finally:
         fn.cancel_pending()
 
 
-def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chunk):
+def _drive(fn, protocol, pair_fns, relax_config, params, members, steps, on_chunk, shrinks):
     radius = np.asarray(members.system.particles.radius)
     while True:
-        going = going_members(protocol, params, members)
-        if not going.all():  # the tail has begun: the smaller batches compile from now on
-            fn.compile_ahead(params, members, steps)
-        keep = running_batch(protocol, params, members, going)
+        keep = None
+        if shrinks:
+            going = going_members(protocol, params, members)
+            if not going.all():  # the tail has begun: the smaller batches compile from now on
+                fn.compile_ahead(params, members, steps)
+            keep = running_batch(protocol, params, members, going)
         # an overflow regrows every member's lists (one capacity for the batch)
         chunk = with_room(lambda m: fn(params, m, keep, steps), members,
                           overflowed=_overflowed,

@@ -394,6 +394,24 @@ def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
                                                  iteration=jnp.zeros((), jnp.int32)))
 
 
+def run_chunk_each(model, pair_fns, relaxer, protocol, params, members: Member,
+                   max_iterations) -> Chunk:
+    """:func:`run_chunk` for each member in turn (``lax.map`` over batches of one), each
+    running its own loop to the chunk's end (``max_iterations`` of its own, its idle
+    state, a full buffer, an overflow or an error): no member iterates while idle, and a
+    member's arrays stay in the core's cache for its whole share of the chunk (the lever
+    :func:`jaxgran.steps.verlet_steps_each` is for MD). ``iteration`` is the most any
+    member ran."""
+    def one(pm):
+        p, m = jax.tree_util.tree_map(lambda a: a[None], pm)
+        c = run_chunk(model, pair_fns, relaxer, protocol, p, m, max_iterations,
+                      end_at_finish=False)
+        return jax.tree_util.tree_map(lambda a: a[0], c.members), c.iteration
+
+    out, iterations = jax.lax.map(one, (params, members))
+    return Chunk(members=out, iteration=jnp.max(iterations))
+
+
 def run_to_idle(model, pair_fns, relaxer, protocol, params, members: Member) -> Member:
     """Iterate until every member is idle (no chunks, no buffers read: for protocols of a
     few steps, such as one quasi-static step replayed under ``jax.jvp``)."""

@@ -53,13 +53,15 @@ def main():
     leaves_two = jax.tree_util.tree_leaves(two)
     differing = [k for k, (a, b) in enumerate(zip(leaves_one, leaves_two))
                  if not np.array_equal(np.asarray(a), np.asarray(b))]
-    # The training runner with [run].devices = 0 (both devices) against 1, in short
-    # chunks so that the batch shrinks as members finish (on two devices: one per device).
+    # The training runner with [run].devices = 0 (both devices) against 1. First as one
+    # batch (not the CPU's way: drive.IN_TURN_PLATFORMS emptied), in short chunks so that
+    # the batch shrinks as members finish (on two devices: one per device); then with the
+    # members in turn through each chunk, the CPU's way.
     cfg = jg.Config.from_dict(dict(
         run=dict(name="sharded", members=4, seed=0), packing=dict(n=64, phi=0.75),
         protocol=dict(p_max=2.0, strain_step=1e-3, n_cycles=1),
         output=dict(snapshots=False, figures=False)))
-    widths, running_batch = [], drive.running_batch
+    widths, running_batch, in_turn = [], drive.running_batch, drive.IN_TURN_PLATFORMS
     ahead.SHRINK_MIN_DISKS = 0  # these small members shrink too (the mechanism under test)
 
     def recorded(*args):
@@ -69,12 +71,14 @@ def main():
 
     drive.running_batch = recorded
     runs = []
-    for d in (1, 0):
-        widths.append(set())
-        runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
-                           chunk_iterations=200))
+    for platforms in ((), in_turn):
+        drive.IN_TURN_PLATFORMS = platforms
+        for d in (1, 0):
+            widths.append(set())
+            runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
+                               chunk_iterations=200))
     # Lists with no head-room at a loose start overflow as the members are compressed:
-    # the regrown lists and the shrinking batch together, on two devices against one.
+    # the regrown lists (and the shrinking batch) on two devices against one.
     import dataclasses
 
     from jaxgran.protocol import LoadingProtocol, run_cycles
@@ -92,13 +96,15 @@ def main():
         energy_floor=1e-14))
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
     grown = []
-    for placed in ((sy, st), shard_ensemble((sy, st), mesh)):
-        widths.append(set())
-        caps = []
-        grown.append(run_cycles(model, fns, fire, loading, *placed, chunk_iterations=200,
-                                on_chunk=lambda m, r: caps.append(
-                                    m.loop.state.pairs.idx.shape[-1]))[2])
-        grown[-1]["capacities"] = caps
+    for platforms in ((), in_turn):
+        drive.IN_TURN_PLATFORMS = platforms
+        for placed in ((sy, st), shard_ensemble((sy, st), mesh)):
+            widths.append(set())
+            caps = []
+            grown.append(run_cycles(model, fns, fire, loading, *placed, chunk_iterations=200,
+                                    on_chunk=lambda m, r: caps.append(
+                                        m.loop.state.pairs.idx.shape[-1]))[2])
+            grown[-1]["capacities"] = caps
     drive.running_batch = running_batch
     # A memory readout (issue 14) spreads its (packing, n) members over the devices too.
     from jaxgran.protocol.readout_run import run_readout
@@ -109,28 +115,31 @@ def main():
         readout=dict(after_cycles=[0, 1], p_ratio=2.0, step_ratio=0.5)))
     readouts = [run_readout(rcfg.replace(run={"devices": d}), None, progress=False)
                 for d in (1, 0)]
+    rows = ("phi", "iterations", "contacts", "cycle", "leg", "pressure", "slip", "status")
     print(json.dumps(dict(
-        overflow_capacity=[int(st.pairs.idx.shape[-1]), max(grown[1]["capacities"])],
-        overflow_widths=[sorted(w) for w in widths[2:]],
-        overflow_differing=[k for k in ("phi", "pressure", "slip", "iterations", "contacts",
-                                        "status", "stress")
-                            if not np.array_equal(grown[0][k], grown[1][k])],
-        overflow_stress_difference=float(np.max(np.abs(grown[0]["stress"] - grown[1]["stress"]))
-                                         / np.max(np.abs(grown[0]["stress"]))),
+        overflow_capacity=[int(st.pairs.idx.shape[-1])] + [max(g["capacities"]) for g in grown],
+        overflow_widths=[sorted(w) for w in widths[4:]],
+        overflow_differing=[[k for k in ("phi", "pressure", "slip", "iterations", "contacts",
+                                         "status", "stress")
+                             if not np.array_equal(grown[0][k], g[k])] for g in grown[1:]],
+        overflow_stress_difference=max(float(np.max(np.abs(grown[0]["stress"] - g["stress"]))
+                                             / np.max(np.abs(grown[0]["stress"])))
+                                       for g in grown[1:]),
         readout_devices=[r.header["devices"] for r in readouts],
         readout_differing=[k for k in readouts[0].rows
                            if not np.array_equal(readouts[0].rows[k], readouts[1].rows[k],
                                                  equal_nan=True)],  # made, broken: NaN off the readout leg
         runner_devices=[r.header["devices"] for r in runs],
-        runner_widths=[sorted(w) for w in widths[:2]],
+        runner_widths=[sorted(w) for w in widths[:4]],
+        runner_idle=[int(np.sum(r.header["idle_evaluations"])) for r in runs],
         runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
-        runner_rows_equal=all(np.array_equal(runs[0].rows[k], runs[1].rows[k])
-                              for k in ("phi", "iterations", "contacts", "cycle", "leg",
-                                        "pressure", "slip", "status")),
-        runner_stress_difference=float(np.max(np.abs(runs[0].rows["stress"] - runs[1].rows["stress"]))
-                                       / np.max(np.abs(runs[0].rows["stress"]))),
-        runner_differing=[k for k in runs[0].rows
-                          if not np.array_equal(runs[0].rows[k], runs[1].rows[k])],
+        runner_rows_equal=[all(np.array_equal(runs[0].rows[k], r.rows[k]) for k in rows)
+                           for r in runs[1:]],
+        runner_stress_difference=max(float(np.max(np.abs(runs[0].rows["stress"] - r.rows["stress"]))
+                                           / np.max(np.abs(runs[0].rows["stress"])))
+                                     for r in runs[1:]),
+        runner_differing=[[k for k in runs[0].rows
+                           if not np.array_equal(runs[0].rows[k], r.rows[k])] for r in runs[1:]],
         devices=len(jax.devices()), placed_on=len(placed), leaves=len(leaves_one),
         differing=[paths[k] for k in differing],
         relative_difference=[float(np.max(np.abs(np.asarray(leaves_one[k]) - np.asarray(leaves_two[k])))
