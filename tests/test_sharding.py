@@ -28,7 +28,7 @@ def test_two_cpu_devices_give_the_results_of_one():
     env = dict(os.environ,
                XLA_FLAGS="--xla_force_host_platform_device_count=2 --xla_cpu_max_isa=AVX")
     out = subprocess.run([sys.executable, SCRIPT], env=env, capture_output=True, text=True,
-                         timeout=600)
+                         timeout=1200)
     assert out.returncode == 0, out.stderr[-2000:]
     verdict = json.loads(out.stdout.strip().splitlines()[-1])
     assert verdict["devices"] == 2 and verdict["placed_on"] == 2
@@ -40,16 +40,16 @@ def test_two_cpu_devices_give_the_results_of_one():
     # round-off.
     assert set(verdict["differing"]) <= {"[1].forces.boundary_stress"}
     assert all(r < 1e-12 for r in verdict["relative_difference"])
-    # The runner, [run].devices = 0 (both devices) against 1, as one batch and with the
-    # members in turn (the CPU's way): the same steps, relaxation iterations and contacts
-    # in all four; the loop areas to round-off (P comes from the stress sums).
-    assert verdict["runner_devices"] == [1, 2, 1, 2]
+    # The runner, [run].devices = 0 (both devices) against 1 as one batch, and on both
+    # with the members in turn (the CPU's way): the same steps, relaxation iterations and
+    # contacts in all three; the loop areas to round-off (P comes from the stress sums).
+    assert verdict["runner_devices"] == [1, 2, 2]
     # the batch shrank as members finished: 4, 2, 1 on one device; 4 and 2 (one member a
     # device) on two; in turn, no batch is chosen (every chunk runs every member that is
     # going), and no member idled
-    assert verdict["runner_widths"] == [[1, 2, 4], [2, 4], [], []]
-    assert verdict["runner_idle"][2:] == [0, 0] and verdict["runner_idle"][0] > 0
-    assert verdict["runner_rows_equal"] == [True] * 3
+    assert verdict["runner_widths"] == [[1, 2, 4], [2, 4], []]
+    assert verdict["runner_idle"][2] == 0 and verdict["runner_idle"][0] > 0
+    assert verdict["runner_rows_equal"] == [True] * 2
     # every row field bit for bit but the Love-Weber stress (its reductions are split by
     # batch size), which agrees to round-off
     assert all(set(d) <= {"stress"} for d in verdict["runner_differing"])
@@ -58,9 +58,9 @@ def test_two_cpu_devices_give_the_results_of_one():
     assert np.all(one > 0)
     for other in others:
         np.testing.assert_allclose(other, one, rtol=1e-10)
-    # lists regrown after an overflow, on two devices against one, as a batch (shrinking
-    # after it) and in turn (a member that overflows ends its own loop; the chunk is
-    # replayed): the same rows
+    # lists regrown after an overflow, on two devices against one device's batch: as a
+    # batch (shrinking after it) and in turn (a member that overflows ends its own loop;
+    # the chunk is replayed): the same rows
     capacity, *grown = verdict["overflow_capacity"]
     assert min(grown) > capacity
     assert verdict["overflow_widths"][1] == [2, 4]

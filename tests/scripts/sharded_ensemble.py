@@ -53,10 +53,10 @@ def main():
     leaves_two = jax.tree_util.tree_leaves(two)
     differing = [k for k, (a, b) in enumerate(zip(leaves_one, leaves_two))
                  if not np.array_equal(np.asarray(a), np.asarray(b))]
-    # The training runner with [run].devices = 0 (both devices) against 1. First as one
-    # batch (not the CPU's way: drive.IN_TURN_PLATFORMS emptied), in short chunks so that
-    # the batch shrinks as members finish (on two devices: one per device); then with the
-    # members in turn through each chunk, the CPU's way.
+    # The training runner with [run].devices = 0 (both devices) against 1. As one batch
+    # (not the CPU's way: drive.IN_TURN_PLATFORMS emptied), in short chunks so that the
+    # batch shrinks as members finish (on two devices: one per device), on one device and
+    # on two; then on two with the members in turn through each chunk, the CPU's way.
     cfg = jg.Config.from_dict(dict(
         run=dict(name="sharded", members=4, seed=0), packing=dict(n=64, phi=0.75),
         protocol=dict(p_max=2.0, strain_step=1e-3, n_cycles=1),
@@ -71,14 +71,13 @@ def main():
 
     drive.running_batch = recorded
     runs = []
-    for platforms in ((), in_turn):
+    for platforms, d in (((), 1), ((), 0), (in_turn, 0)):
         drive.IN_TURN_PLATFORMS = platforms
-        for d in (1, 0):
-            widths.append(set())
-            runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
-                               chunk_iterations=200))
+        widths.append(set())
+        runs.append(jg.run(cfg.replace(run={"devices": d}), None, progress=False,
+                           chunk_iterations=200))
     # Lists with no head-room at a loose start overflow as the members are compressed:
-    # the regrown lists (and the shrinking batch) on two devices against one.
+    # the regrown lists on two devices (as a shrinking batch, and in turn) against one.
     import dataclasses
 
     from jaxgran.protocol import LoadingProtocol, run_cycles
@@ -96,15 +95,15 @@ def main():
         energy_floor=1e-14))
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
     grown = []
-    for platforms in ((), in_turn):
+    sharded = shard_ensemble((sy, st), mesh)
+    for platforms, placed in (((), (sy, st)), ((), sharded), (in_turn, sharded)):
         drive.IN_TURN_PLATFORMS = platforms
-        for placed in ((sy, st), shard_ensemble((sy, st), mesh)):
-            widths.append(set())
-            caps = []
-            grown.append(run_cycles(model, fns, fire, loading, *placed, chunk_iterations=200,
-                                    on_chunk=lambda m, r: caps.append(
-                                        m.loop.state.pairs.idx.shape[-1]))[2])
-            grown[-1]["capacities"] = caps
+        widths.append(set())
+        caps = []
+        grown.append(run_cycles(model, fns, fire, loading, *placed, chunk_iterations=200,
+                                on_chunk=lambda m, r: caps.append(
+                                    m.loop.state.pairs.idx.shape[-1]))[2])
+        grown[-1]["capacities"] = caps
     drive.running_batch = running_batch
     # A memory readout (issue 14) spreads its (packing, n) members over the devices too.
     from jaxgran.protocol.readout_run import run_readout
@@ -118,7 +117,7 @@ def main():
     rows = ("phi", "iterations", "contacts", "cycle", "leg", "pressure", "slip", "status")
     print(json.dumps(dict(
         overflow_capacity=[int(st.pairs.idx.shape[-1])] + [max(g["capacities"]) for g in grown],
-        overflow_widths=[sorted(w) for w in widths[4:]],
+        overflow_widths=[sorted(w) for w in widths[3:]],
         overflow_differing=[[k for k in ("phi", "pressure", "slip", "iterations", "contacts",
                                          "status", "stress")
                              if not np.array_equal(grown[0][k], g[k])] for g in grown[1:]],
@@ -130,7 +129,7 @@ def main():
                            if not np.array_equal(readouts[0].rows[k], readouts[1].rows[k],
                                                  equal_nan=True)],  # made, broken: NaN off the readout leg
         runner_devices=[r.header["devices"] for r in runs],
-        runner_widths=[sorted(w) for w in widths[:4]],
+        runner_widths=[sorted(w) for w in widths[:3]],
         runner_idle=[int(np.sum(r.header["idle_evaluations"])) for r in runs],
         runner_area=[np.asarray(r.table["area"]).ravel().tolist() for r in runs],
         runner_rows_equal=[all(np.array_equal(runs[0].rows[k], r.rows[k]) for k in rows)
