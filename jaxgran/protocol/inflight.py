@@ -396,12 +396,10 @@ def run_chunk(model, pair_fns, relaxer, protocol, params, members: Member,
 
 def run_chunk_each(model, pair_fns, relaxer, protocol, params, members: Member,
                    max_iterations) -> Chunk:
-    """:func:`run_chunk` for each member in turn (``lax.map`` over batches of one), each
-    running its own loop to the chunk's end (``max_iterations`` of its own, its idle
-    state, a full buffer, an overflow or an error): no member iterates while idle, and a
-    member's arrays stay in the core's cache for its whole share of the chunk (the lever
-    :func:`jaxgran.steps.verlet_steps_each` is for MD). ``iteration`` is the most any
-    member ran."""
+    """:func:`run_chunk` for each member in turn (``lax.map`` over batches of one): no
+    member iterates idle, and its arrays stay in the core's cache for its share of the
+    chunk (as :func:`jaxgran.steps.verlet_steps_each` for MD). ``iteration``: the most
+    any member ran."""
     def one(pm):
         p, m = jax.tree_util.tree_map(lambda a: a[None], pm)
         c = run_chunk(model, pair_fns, relaxer, protocol, p, m, max_iterations,
