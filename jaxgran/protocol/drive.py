@@ -54,7 +54,7 @@ def in_turn(members: Member | None = None) -> bool:
     return platforms <= set(IN_TURN_PLATFORMS)
 
 
-def _chunk(model, relax_config, pair_fns, protocol, each: bool, shrinks: bool):
+def _chunk(model, pair_fns, relax_config, protocol, each: bool, shrinks: bool):
     """The chunk function: the members in turn (``each``), or as one batch whose chunks
     end when a member finishes if the batch ``shrinks`` (and run on otherwise)."""
     relaxer = method(model, relax_config)
@@ -67,7 +67,7 @@ def _chunk(model, relax_config, pair_fns, protocol, each: bool, shrinks: bool):
 @functools.lru_cache(maxsize=None)
 def _compiled_chunk(model, pair_fns, relax_config, protocol, each=False,
                     shrinks=True) -> ahead.ChunkPrograms:
-    run = _chunk(model, relax_config, pair_fns, protocol, each, shrinks)
+    run = _chunk(model, pair_fns, relax_config, protocol, each, shrinks)
     return ahead.ChunkPrograms(jit(run), jit(_on_rows(run)) if shrinks else None)
 
 
@@ -81,7 +81,7 @@ def _sharded_chunk(model, pair_fns, relax_config, protocol, mesh, each=False,
     cross-device reduction per iteration. None of them changes what a member computes
     (:mod:`jaxgran.protocol.inflight`); a device whose members stop early waits at the
     chunk's end."""
-    run = _chunk(model, relax_config, pair_fns, protocol, each, shrinks)
+    run = _chunk(model, pair_fns, relax_config, protocol, each, shrinks)
     spec = PartitionSpec(mesh.axis_names)
     local = jax.shard_map(lambda p, m, steps: run(p, m, steps).members, mesh=mesh,
                           in_specs=(spec, spec, PartitionSpec()), out_specs=spec,
