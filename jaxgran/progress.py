@@ -18,7 +18,7 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
-#: how many of the last finished cycles the time-left estimate averages
+#: how many of the last finished cycles the time-left estimate takes the median of
 RECENT = 10
 
 
@@ -28,8 +28,9 @@ class Progress:
     On a terminal the line is redrawn in place; in a Jupyter notebook it is one output
     line updated in place (IPython's display handle); otherwise (a log file, CI) a line is
     printed every ``every`` seconds. The per-cycle summaries are always printed. The time
-    left is the mean time of the last :data:`RECENT` finished cycles (the first includes
-    compilation, so early estimates are pessimistic) times the cycles left; a resumed run
+    left is the median time of the last :data:`RECENT` finished cycles times the cycles
+    left: a median, so that one slow cycle (the first, which includes compilation and the
+    compaction from a loose start, or an avalanche) does not set it; a resumed run
     counts the cycle times its results file recorded (``past_cycle_times``), so the
     estimate shows from its first line.
 
@@ -55,7 +56,7 @@ class Progress:
     def time_left(self, target: int) -> float | None:
         if not self.cycle_times:
             return None
-        per_cycle = float(np.mean(self.cycle_times[-RECENT:]))
+        per_cycle = float(np.median(self.cycle_times[-RECENT:]))
         in_cycle = time.time() - self.cycle_start
         return max(per_cycle - in_cycle, 0.0) + per_cycle * (self.n_cycles - target)
 

@@ -66,3 +66,16 @@ def test_a_resumed_run_estimates_from_its_recorded_cycles_the_last_ten_of_them(m
     # at once, from the last ten: the rest of cycle 31 and cycles 32..40, a minute each
     assert line.shown[-1].endswith("~10:00 left")
     assert Progress(3, 2.0, stream=io.StringIO(), display=_Line()).time_left(1) is None
+
+
+def test_one_slow_first_cycle_does_not_set_the_estimate(monkeypatch):
+    import jaxgran.progress as progress
+
+    clock = [1000.0]
+    monkeypatch.setattr(progress.time, "time", lambda: clock[0])
+    line = _Line()
+    # a first cycle of 1 h (compilation, compaction from the loose start), four of 2 min
+    shown = Progress(10, 2.0, first_cycle=5, stream=io.StringIO(), display=line,
+                     past_cycle_times=[3600.0] + [120.0] * 4)
+    shown.step(_info(target=6))
+    assert line.shown[-1].endswith("~10:00 left")   # cycles 6..10 at 2 min, not ~2 h
