@@ -278,11 +278,14 @@ def _flatten_keys(contact_keys) -> dict:
 
 
 def _unflatten_keys(data, members: int) -> list:
+    """The turning-point keys of an open archive, as views of one array: an archive's
+    ``data[key]`` decompresses the array again on every access, so reading it per entry
+    would hold one whole copy per entry (tens of GB for a 100-member study)."""
     out = [[] for _ in range(members)]
-    off = data["keys_offsets"]
+    off, values = data["keys_offsets"], data["keys_values"]
     for i, (m, c, l) in enumerate(zip(data["keys_member"], data["keys_cycle"],
                                        data["keys_leg"])):
-        out[int(m)].append((int(c), int(l), data["keys_values"][off[i]:off[i + 1]]))
+        out[int(m)].append((int(c), int(l), values[off[i]:off[i + 1]]))
     return out
 
 

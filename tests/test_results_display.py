@@ -93,3 +93,17 @@ def test_cli_csv_to_stdout_and_to_a_file(results, tmp_path, capsys):
     assert main(["analyze", str(tmp_path), "--csv", str(target)]) == 0
     assert f"wrote {target}" in capsys.readouterr().err
     np.testing.assert_array_equal(_read_csv(target.read_text())[1], values)
+
+
+def test_the_turning_point_keys_load_back_equal_and_as_views_of_one_array(results, tmp_path):
+    # an archive decompresses an array again on every access: reading keys_values per
+    # entry held one whole copy per entry, 24 GB when the 100-member study resumed
+    from jaxgran.results import Results
+
+    back = Results.load(results.save(tmp_path))
+    entries = [k for member in back.contact_keys for _, _, k in member]
+    assert len(entries) == 3 * 6 * 2
+    assert len({id(k.base) for k in entries}) == 1
+    for saved, loaded in zip(results.contact_keys, back.contact_keys):
+        assert [(c, l) for c, l, _ in saved] == [(c, l) for c, l, _ in loaded]
+        assert all(np.array_equal(a, b) for (_, _, a), (_, _, b) in zip(saved, loaded))
