@@ -84,3 +84,29 @@ def test_missing_values_keep_the_table_aligned(one_member):
         i + 1 == len(table[0]) or table[0][i + 1] == " ")]
     for row in table[1:]:
         assert all(row[i] != " " for i in header_ends)
+
+
+def test_each_member_gets_its_own_compaction_exponent():
+    import numpy as np
+
+    from jaxgran.analysis.members import member_compaction_exponents
+
+    n = np.arange(1, 31, dtype=float)
+    rng = np.random.default_rng(1)
+    x = np.stack([3e-4 * n ** -b * np.exp(0.05 * rng.normal(size=n.size))
+                  for b in (1.0, 0.3, 0.6)])
+    x[:, -1] = np.nan                  # X_n of the last cycle is not known yet
+    x[1, 5] = -1e-5                    # a cycle that dilated: no logarithm
+    x[2, 3:] = np.nan                  # a member only three cycles in
+    out = member_compaction_exponents(x, n_min=2)
+    assert abs(out["b"][0] - 1.0) < 0.05 and abs(out["b"][1] - 0.3) < 0.05
+    assert out["b"][2] is None and out["points"] == [28, 27, 2]
+    assert out["left_out"] == [0, 1, 0] and (out["n_min"], out["n_max"]) == (2, 29)
+    assert out["min"] == out["b"][1] and out["max"] == out["b"][0]
+
+
+def test_the_report_gives_the_members_spread_of_b():
+    text = format_report(analyze(synthetic_results(8, members=3), n_boot=8, n_min=2))
+    line = next(line for line in text.splitlines() if line.startswith("per member"))
+    # the synthetic members compact as 2e-3 / n each: every member's b is near 1
+    assert "n = 2..7" in line and "3 of 3 members with b >= 0.8" in line

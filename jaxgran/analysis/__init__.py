@@ -8,6 +8,7 @@ from jaxgran.analysis.fit import (
     fit_loop_areas,
     fit_power_law,
 )
+from jaxgran.analysis.members import member_compaction_exponents
 
 __all__ = ["BootstrapFit", "PowerLawFit", "bootstrap_power_law", "fit_compaction",
-           "fit_loop_areas", "fit_power_law"]
+           "fit_loop_areas", "fit_power_law", "member_compaction_exponents"]

@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from jaxgran.analysis.fit import fit_compaction, fit_loop_areas
+from jaxgran.analysis.members import member_compaction_exponents
 
 PER_CYCLE = ("area", "phi_max", "compaction", "slip", "slip_normalised", "phi_start",
              "phi_end", "network_change_pmax", "network_change_end", "p_landed")
@@ -112,7 +113,9 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
     compaction = fit_compaction(table["compaction"], n_boot=n_boot, seed=seed,
                                 n_min=n_min) if usable - 1 >= 3 else None
     fits = dict(area=_fit_dict(area, 4 + n_min - 1, cycles),
-                compaction=_fit_dict(compaction, 4 + n_min - 1, cycles))
+                compaction=_fit_dict(compaction, 4 + n_min - 1, cycles),
+                compaction_members=member_compaction_exponents(table["compaction"],
+                                                               n_min=n_min))
     if a_inf is not None:
         from jaxgran.analysis.asymptote import fit_with_a_inf, regular_area
 
@@ -216,6 +219,13 @@ def format_report(analysis: dict) -> str:
     for key, label, symbol in (("area", "A_n = A_inf + B n^-theta", "theta"),
                                ("compaction", "X_n = a n^-b", "b")):
         lines += _fit_lines(key, label, symbol, fits[key])
+    m = fits.get("compaction_members")
+    if m and m["median"] is not None and r["members"] != 1:
+        b = [v for v in m["b"] if v is not None]
+        lines.append(f"per member, X_n = a n^-b (a line through log X_n, n = {m['n_min']}.."
+                     f"{m['n_max']}, X_n > 0): b median {m['median']:.2f}, quartiles "
+                     f"{m['q25']:.2f}..{m['q75']:.2f}, range {m['min']:.2f}..{m['max']:.2f}; "
+                     f"{sum(v >= 0.8 for v in b)} of {len(b)} members with b >= 0.8")
     if "a_inf_measured" in fits:
         m = fits["a_inf_measured"]
         # the slope needs 3 perturbed cycles: before, NaN (None once JSON-ready)
