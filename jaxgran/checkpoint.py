@@ -28,6 +28,10 @@ def restore_members(r, saved: dict, header: dict):
     """The members of a checkpoint, put back onto a template of the same tree structure
     (pair lists of the saved capacities), so the run continues exactly."""
     if not saved:
+        if header.get("compacted"):
+            raise ConfigError("the results file is a compacted copy (`jaxgran compact`), "
+                              "which holds no checkpoint: resume from the file it was made "
+                              "from, or run into a new --out folder")
         raise ConfigError("the results file has no checkpoint to resume from")
     names = sorted(k for k in saved if k.startswith("leaf"))
     if not names:

@@ -94,6 +94,12 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("--compare", type=pathlib.Path, nargs="+", metavar="RUN|JSON",
                       help="also draw exponents.png: theta and b against N for this run and "
                       "these (run folders, or analysis.json from `jaxgran analyze --json`)")
+    compact = sub.add_parser("compact", help="write a results file small enough to commit",
+                             description="Write SOURCE's results without the checkpoint and "
+                             "with only the row fields the analysis and figures read "
+                             "(Results.compact) to DIR/results.npz; it cannot be resumed.")
+    compact.add_argument("folder", type=pathlib.Path, help="a run's output folder or file")
+    compact.add_argument("--to", type=pathlib.Path, required=True, help="output folder")
     sub.add_parser("config", help="print every configuration key with its default")
     sweep = sub.add_parser("sweep", help="run a grid of configurations and compare them",
                            description="Run every point of SWEEP.toml's grid (docs/sweeps.md) "
@@ -131,7 +137,7 @@ def main(argv=None) -> int:
     previous = _terminate_as_interrupt() if args.command in ("run", "sweep") else None
     try:
         return {"run": _run, "analyze": _analyze, "plot": _plot, "config": _config,
-                "sweep": _sweep}[args.command](args)
+                "sweep": _sweep, "compact": _compact}[args.command](args)
     except (UserError, FileNotFoundError) as err:
         if args.debug:
             raise
@@ -350,6 +356,16 @@ def _plot(args) -> int:
         fig = plot_exponents([analysis] + others)
         fig.savefig(folder / "exponents.png", dpi=130)
         print(f"wrote {folder / 'exponents.png'}")
+    return 0
+
+
+def _compact(args) -> int:
+    from jaxgran.results import Results
+
+    source = Results.load(args.folder)
+    path = source.compact().save(args.to)
+    print(f"{path}: {path.stat().st_size / 1e6:.1f} MB (cycles_done {source.cycles_done}, "
+          f"{source.members} members; no checkpoint)")
     return 0
 
 

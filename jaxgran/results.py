@@ -68,6 +68,12 @@ def recorded_config(header: dict) -> dict:
     return config
 
 
+#: the row fields :meth:`Results.compact` keeps: those the per-cycle table, the analysis,
+#: the figures and the readout read
+COMPACT_ROWS = ("member", "cycle", "leg", "phi", "pressure", "slip", "landed", "status",
+                "iterations", "contacts", "displacement", "made", "broken")
+
+
 @dataclasses.dataclass
 class Results:
     """A run's results (host numpy arrays).
@@ -93,6 +99,18 @@ class Results:
     @property
     def members(self) -> int:
         return len(self.contact_keys)
+
+    def compact(self, rows=COMPACT_ROWS) -> "Results":
+        """A copy to commit or share: the header, the per-cycle table, the turning-point
+        contact keys and only the row fields ``rows`` (those the analysis and the figures
+        read), without the checkpoint. It cannot be resumed; ``header["compacted"]``
+        names what was left out."""
+        kept = {k: v for k, v in self.rows.items() if k in rows}
+        header = dict(self.header, compacted=dict(
+            rows=sorted(kept), dropped_rows=sorted(set(self.rows) - set(kept)),
+            checkpoint_dropped=bool(self.checkpoint)))
+        return Results(header=header, rows=kept, table=self.table,
+                       contact_keys=self.contact_keys, checkpoint=None)
 
     def config(self):
         from jaxgran.config import Config

@@ -235,6 +235,32 @@ def test_cli_analyze_json_and_plot(straight, capsys):
         assert os.path.getsize(out / "figures" / name) > 1000
 
 
+def test_a_compacted_copy_analyses_as_its_source_and_refuses_a_resume(straight, tmp_path,
+                                                                        capsys):
+    out, results = straight
+    assert main(["compact", str(out), "--to", str(tmp_path / "small")]) == 0
+    assert "no checkpoint" in capsys.readouterr().out
+    small = Results.load(tmp_path / "small")
+    assert small.checkpoint is None and "stress" not in small.rows
+    assert "stress" in small.header["compacted"]["dropped_rows"]
+    assert (tmp_path / "small" / "results.npz").stat().st_size < (
+        out / "results.npz").stat().st_size
+    for key in ("phi", "pressure", "slip", "cycle", "leg", "member"):
+        np.testing.assert_array_equal(small.rows[key], results.rows[key])
+    from jaxgran.analysis.report import analyze
+    from jaxgran.protocol.observables import cycle_table
+
+    assert analyze(small, n_boot=4)["cycles"] == analyze(results, n_boot=4)["cycles"]
+    # the rows kept are those the per-cycle table is computed from
+    again = cycle_table(small.rows, small.contact_keys, p_max=TINY.protocol.p_max)
+    np.testing.assert_array_equal(again["area"], results.table["area"])
+    # an unfinished compacted copy cannot be resumed, and says what to do
+    Results(header=dict(small.header, complete=False, cycles_done=1), rows=small.rows,
+            table=small.table, contact_keys=small.contact_keys).save(tmp_path / "again")
+    with pytest.raises(ConfigError, match="compacted copy"):
+        run(TINY, tmp_path / "again", progress=False)
+
+
 def test_cli_errors_name_the_problem(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[contact]\nfriction_coefficient = 0.3\n")
