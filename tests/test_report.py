@@ -110,3 +110,23 @@ def test_the_report_gives_the_members_spread_of_b():
     line = next(line for line in text.splitlines() if line.startswith("per member"))
     # the synthetic members compact as 2e-3 / n each: every member's b is near 1
     assert "n = 2..7" in line and "3 of 3 members with b >= 0.8" in line
+
+
+def test_the_report_says_where_relaxations_did_not_converge():
+    import numpy as np
+
+    from jaxgran import status as st
+
+    results = synthetic_results(5, members=2)
+    status = results.rows["status"].copy()
+    hit = np.flatnonzero((results.rows["member"] == 1) & (results.rows["cycle"] == 3)
+                         & (results.rows["leg"] == 1))[2]
+    status[hit] = st.MAX_STEPS
+    results.rows["status"] = status
+    results.header["not_converged"] = 1
+    analysis = analyze(results, n_boot=4)
+    assert analysis["run"]["not_converged_at"] == [dict(
+        member=1, cycle=3, leg="decompress", pressure=float(results.rows["pressure"][hit]),
+        status="max_steps")]
+    assert "not converged: member 1, cycle 3, decompress at P = " in format_report(analysis)
+    assert analyze(synthetic_results(5, members=2), n_boot=4)["run"]["not_converged_at"] == []

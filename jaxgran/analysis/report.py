@@ -137,7 +137,28 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
                complete=h.get("complete"), relaxations=h.get("relaxations"),
                not_converged=h.get("not_converged"), wall_time_s=h.get("wall_time_s"),
                units=h.get("units"), n_min=n_min)
+    run["not_converged_at"] = not_converged_at(results.rows)
     return _finite(dict(run=run, cycles=per, fits=fits))
+
+
+#: how many non-converged relaxations :func:`not_converged_at` lists
+LIST_AT_MOST = 20
+
+
+def not_converged_at(rows: dict) -> list[dict]:
+    """Where the relaxations that did not converge were: member, cycle, leg (compress or
+    decompress), P and the status name, in row order, at most :data:`LIST_AT_MOST`."""
+    from jaxgran import status as st
+    from jaxgran.progress import LEGS
+
+    if "status" not in rows:
+        return []
+    where = np.flatnonzero(np.asarray(rows["status"]) != st.CONVERGED)[:LIST_AT_MOST]
+    return [dict(member=int(rows["member"][i]), cycle=int(rows["cycle"][i]),
+                 leg=LEGS[int(rows["leg"][i])] if 0 <= int(rows["leg"][i]) < len(LEGS)
+                 else int(rows["leg"][i]), pressure=float(rows["pressure"][i]),
+                 status=st.NAMES.get(int(rows["status"][i]), str(int(rows["status"][i]))))
+            for i in where]
 
 
 def _finite(value):
@@ -206,6 +227,12 @@ def format_report(analysis: dict) -> str:
              "force/length); ensemble means" + (", +-sem over members" if r["members"] != 1
                                                  else " (one member: no sem)"), "",
              " ".join(title.rjust(width) for title, width in _COLUMNS)]
+    at = r.get("not_converged_at") or []
+    if at:
+        lines[1:1] = ["not converged: " + "; ".join(
+            f"member {w['member']}, cycle {w['cycle']}, {w['leg']} at P = {w['pressure']:.3g} "
+            f"({w['status']})" for w in at)
+            + (f" (the first {len(at)})" if len(at) < (r.get("not_converged") or 0) else "")]
     for i, n in enumerate(per["n"]):
         def g(key, fmt, i=i):
             values = per.get(f"{key}_mean")
