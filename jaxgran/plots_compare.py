@@ -78,8 +78,10 @@ def plot_exponents(analyses) -> InlineFigure:
     axes = fig.subplots(1, 2, sharex=True)
     labelled = set()
     shift = {mu: 1.0 + 0.06 * (k - (len(mus) - 1) / 2) for k, mu in enumerate(mus)}
+    repeats: dict = {}  # runs at the same N and μ (other ensembles) side by side
     for p in points:
-        c, at = colour[p["mu"]], shift[p["mu"]]
+        k = repeats[p["n"], p["mu"]] = repeats.get((p["n"], p["mu"]), -1) + 1
+        c, at = colour[p["mu"]], shift[p["mu"]] * (1.0 + 0.14 * k)
         tag = f"μ = {p['mu']:g}"
         for ax, key, dx, marker, fill in ((axes[0], "theta", at, "o", c),
                                           (axes[0], "theta_fixed", at * 1.03, "s", "none"),
