@@ -144,6 +144,11 @@ def main(argv=None) -> int:
         message = " ".join(str(err).split())  # one line, whatever the message held
         print(f"jaxgran {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `jaxgran analyze DIR | head`: the reader left, no traceback
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     finally:
         if previous is not None:
             import signal

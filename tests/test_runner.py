@@ -261,6 +261,29 @@ def test_a_compacted_copy_analyses_as_its_source_and_refuses_a_resume(straight, 
         run(TINY, tmp_path / "again", progress=False)
 
 
+def test_a_reader_that_leaves_early_gets_no_traceback(straight, tmp_path, monkeypatch):
+    import sys
+
+    out, _ = straight
+
+    class Gone:  # the pipe of `jaxgran analyze DIR | head -1` once head has left
+        def __init__(self, fh):
+            self.fh = fh
+
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+        def fileno(self):
+            return self.fh.fileno()
+
+    with open(tmp_path / "stdout", "wb") as fh:
+        monkeypatch.setattr(sys, "stdout", Gone(fh))
+        assert main(["analyze", str(out)]) == 0
+
+
 def test_cli_errors_name_the_problem(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text("[contact]\nfriction_coefficient = 0.3\n")
