@@ -72,6 +72,9 @@ def _parser() -> argparse.ArgumentParser:
     analyze.add_argument("--a-inf-skip", type=int, default=0, metavar="K",
                          help="leave out the first K perturbed cycles of --a-inf-from's run "
                          "(a transient before A_n goes flat)")
+    analyze.add_argument("--members", metavar="A:B", type=_member_range,
+                         help="analyse members A..B-1 only (a subset to compare with a "
+                         "run of the same packings)")
     analyze.add_argument("--csv", nargs="?", const="-", metavar="FILE",
                          help="write the per-cycle table (means and s.e.m.) as CSV to FILE, "
                          "or to stdout without FILE; no fits")
@@ -278,6 +281,8 @@ def _analyze(args) -> int:
     from jaxgran.results import Results
 
     results = Results.load(args.folder)
+    if args.members is not None:
+        results = results.select(*args.members)
     if results.header.get("readout"):  # a readout run: its own table (no cycle fits)
         from jaxgran.analysis.readout import format_readout, readout_summary
 
@@ -298,6 +303,14 @@ def _analyze(args) -> int:
     else:
         print(format_report(analysis))
     return 0
+
+
+def _member_range(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give A:B, e.g. 0:10") from None
+    return a, b
 
 
 def _a_inf(args):

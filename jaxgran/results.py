@@ -68,6 +68,10 @@ def recorded_config(header: dict) -> dict:
     return config
 
 
+#: the header's lists with one entry per member (:meth:`Results.select` slices them)
+PER_MEMBER = ("seeds", "box", "evaluations", "idle_evaluations", "max_overlap_at_p_max",
+              "member_params")
+
 #: the row fields :meth:`Results.compact` keeps: those the per-cycle table, the analysis,
 #: the figures and the readout read
 COMPACT_ROWS = ("member", "cycle", "leg", "phi", "pressure", "slip", "landed", "status",
@@ -111,6 +115,39 @@ class Results:
             checkpoint_dropped=bool(self.checkpoint)))
         return Results(header=header, rows=kept, table=self.table,
                        contact_keys=self.contact_keys, checkpoint=None)
+
+    def select(self, a: int, b: int) -> "Results":
+        """Members ``a .. b-1`` as a run of their own (rows renumbered from 0, the header's
+        per-member lists and counts theirs), without the checkpoint, which holds every
+        member. Its cycles done are the cycles every one of them finished (members run
+        ahead of each other), and its per-cycle table is computed from its rows up to
+        those as the runner computes it."""
+        from jaxgran import status as st
+        from jaxgran.protocol import DECOMPRESS, cycle_table
+
+        if not 0 <= a < b <= self.members:
+            raise InputError(f"members {a}:{b}: the run has {self.members} members; give "
+                             f"A:B with 0 <= A < B <= {self.members}")
+        mine = (self.rows["member"] >= a) & (self.rows["member"] < b)
+        rows = {k: v[mine] for k, v in self.rows.items()}
+        rows["member"] = rows["member"] - a
+        keys = self.contact_keys[a:b]
+        protocol = self.header.get("config", {}).get("protocol", {})
+        n_cycles = int(protocol.get("n_cycles", self.cycles_done))
+        done = min(min(sum(leg == DECOMPRESS for _, leg, _ in entries) for entries in keys),
+                   n_cycles)
+        complete = {k: v[rows["cycle"] <= done] for k, v in rows.items()}
+        table = cycle_table(complete, keys, p_max=protocol.get("p_max")) if done else {}
+        header = dict(self.header)
+        for key in PER_MEMBER:
+            if key in header:
+                header[key] = header[key][a:b]
+        header.pop("checkpoint", None)
+        header.update(members=b - a, cycles_done=done, complete=done >= n_cycles,
+                      relaxations=int(rows["status"].size),
+                      not_converged=int(np.sum(rows["status"] != st.CONVERGED)),
+                      force_evaluations=int(np.sum(rows["iterations"])))
+        return Results(header=header, rows=rows, table=table, contact_keys=keys)
 
     def config(self):
         from jaxgran.config import Config

@@ -261,6 +261,27 @@ def test_a_compacted_copy_analyses_as_its_source_and_refuses_a_resume(straight, 
         run(TINY, tmp_path / "again", progress=False)
 
 
+def test_a_subset_of_members_is_a_run_of_its_own(straight, capsys):
+    out, results = straight
+    second = results.select(1, 2)
+    assert second.members == 1 and second.header["members"] == 1
+    assert second.header["seeds"] == results.header["seeds"][1:]
+    assert second.cycles_done == 2 and second.checkpoint is None
+    own = results.rows["member"] == 1
+    np.testing.assert_array_equal(second.rows["phi"], results.rows["phi"][own])
+    assert np.all(second.rows["member"] == 0)
+    np.testing.assert_array_equal(second.table["area"], results.table["area"][1:])
+    assert second.header["relaxations"] == int(own.sum())
+    from jaxgran.errors import InputError
+
+    with pytest.raises(InputError, match="give A:B"):
+        results.select(0, 3)
+    assert main(["analyze", str(out), "--members", "1:2", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["run"]["members"] == 1
+    np.testing.assert_allclose(data["cycles"]["area_mean"], results.table["area"][1])
+
+
 def test_a_reader_that_leaves_early_gets_no_traceback(straight, tmp_path, monkeypatch):
     import sys
 

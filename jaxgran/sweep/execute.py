@@ -18,25 +18,19 @@ stopped; raising ``n_cycles`` extends them.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import re
 import sys
 
-import numpy as np
-
-from jaxgran import status as st
 from jaxgran.build import build_model, build_packings
 from jaxgran.digest import input_digest
 from jaxgran.errors import ConfigError, UserError
-from jaxgran.protocol import DECOMPRESS, cycle_table
 from jaxgran.results import Results
 from jaxgran.sweep.spec import Group, Sweep
 
 ENSEMBLES = ".ensembles"
-#: header entries that hold one value per member (sliced when a point is split off)
-PER_MEMBER = ("seeds", "box", "evaluations", "idle_evaluations", "max_overlap_at_p_max",
-              "member_params")
 
 
 def run_sweep(sweep: Sweep, out, *, progress: bool = True, stream=None) -> list[pathlib.Path]:
@@ -141,38 +135,18 @@ def split_ensemble(merged: Results, group: Group, out: pathlib.Path, folder) -> 
 
 
 def point_results(merged: Results, point, a: int, b: int, folder) -> Results:
-    """The results of members ``a .. b-1`` of ``merged`` as a run of ``point`` alone.
-
-    Its cycles done are its own members' (the cycles every one of them finished), so a
-    point is complete even while another point's member of the ensemble lags behind; the
-    per-cycle table is computed from its rows as the runner computes it."""
-    rows = merged.rows
-    mine = (rows["member"] >= a) & (rows["member"] < b)
-    rows = {k: v[mine] for k, v in rows.items()}
-    rows["member"] = rows["member"] - a
-    keys = merged.contact_keys[a:b]
-    n_cycles = point.config.protocol.n_cycles
-    done = min(min(sum(leg == DECOMPRESS for _, leg, _ in entries) for entries in keys),
-               n_cycles)
-    complete_rows = {k: v[rows["cycle"] <= done] for k, v in rows.items()}
-    table = (cycle_table(complete_rows, keys, p_max=point.config.protocol.p_max) if done
-             else {})
-    header = dict(merged.header)
-    for key in PER_MEMBER:
-        if key in header:
-            header[key] = header[key][a:b]
-    header.pop("checkpoint", None)  # the checkpoint is the ensemble's
+    """The results of members ``a .. b-1`` of ``merged`` as a run of ``point`` alone
+    (:meth:`Results.select`: its cycles done are its own members', so a point is complete
+    even while another point's member of the ensemble lags behind)."""
+    mine = merged.select(a, b)
+    header = dict(mine.header)  # the checkpoint is the ensemble's
     header.update(config=point.config.to_dict(), inputs=input_digest(point.config),
-                  members=b - a, cycles_done=done, complete=done >= n_cycles,
-                  relaxations=int(rows["status"].size),
-                  not_converged=int(np.sum(rows["status"] != st.CONVERGED)),
-                  force_evaluations=int(np.sum(rows["iterations"])),
                   warnings=_own_warnings(header.get("warnings", []), a, b),
                   sweep=dict(point=point.name, values=point.values, members=[a, b],
                              ensemble=f"../{ENSEMBLES}/{pathlib.Path(folder).name}",
                              note=f"members {a} .. {b - 1} of the merged ensemble, which "
                              f"holds the checkpoint: rerun `jaxgran sweep` to resume"))
-    return Results(header=header, rows=rows, table=table, contact_keys=keys, checkpoint=None)
+    return dataclasses.replace(mine, header=header)
 
 
 def _own_warnings(warnings: list, a: int, b: int) -> list:
