@@ -130,3 +130,12 @@ def test_the_report_says_where_relaxations_did_not_converge():
         status="max_steps")]
     assert "not converged: member 1, cycle 3, decompress at P = " in format_report(analysis)
     assert analyze(synthetic_results(5, members=2), n_boot=4)["run"]["not_converged_at"] == []
+
+
+def test_a_table_without_compaction_is_analysed_without_the_members_b():
+    # a readout run's table has no X_n (one cycle of training before the readout)
+    results = synthetic_results(2, members=2)
+    del results.table["compaction"]
+    analysis = analyze(results, n_boot=4)
+    assert "compaction_members" not in analysis["fits"]
+    assert "per member" not in format_report(analysis)

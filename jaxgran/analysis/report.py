@@ -113,9 +113,10 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
     compaction = fit_compaction(table["compaction"], n_boot=n_boot, seed=seed,
                                 n_min=n_min) if usable - 1 >= 3 else None
     fits = dict(area=_fit_dict(area, 4 + n_min - 1, cycles),
-                compaction=_fit_dict(compaction, 4 + n_min - 1, cycles),
-                compaction_members=member_compaction_exponents(table["compaction"],
-                                                               n_min=n_min))
+                compaction=_fit_dict(compaction, 4 + n_min - 1, cycles))
+    if "compaction" in table:  # a table of one cycle (a readout's control) has no X_n
+        fits["compaction_members"] = member_compaction_exponents(table["compaction"],
+                                                                 n_min=n_min)
     if a_inf is not None:
         from jaxgran.analysis.asymptote import fit_with_a_inf, regular_area
 
