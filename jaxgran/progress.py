@@ -3,6 +3,7 @@ redrawn in place in a Jupyter notebook)."""
 
 from __future__ import annotations
 
+import collections
 import sys
 import time
 
@@ -20,6 +21,8 @@ def _clock(seconds: float) -> str:
 
 #: how many of the last finished cycles the time-left estimate takes the median of
 RECENT = 10
+#: seconds of recent chunks over which the evaluation rate is measured
+RATE_WINDOW_S = 600.0
 
 
 class Progress:
@@ -27,21 +30,40 @@ class Progress:
 
     On a terminal the line is redrawn in place; in a Jupyter notebook it is one output
     line updated in place (IPython's display handle); otherwise (a log file, CI) a line is
-    printed every ``every`` seconds. The per-cycle summaries are always printed. The time
-    left is the median time of the last :data:`RECENT` finished cycles times the cycles
-    left: a median, so that one slow cycle (the first, which includes compilation and the
-    compaction from a loose start, or an avalanche) does not set it; a resumed run
-    counts the cycle times its results file recorded (``past_cycle_times``), so the
-    estimate shows from its first line.
+    printed every ``every`` seconds. The per-cycle summaries are always printed.
+
+    The time left is counted in force evaluations, member by member, because members
+    train at different paces (one that avalanches needs several times the evaluations of
+    a cycle of another) and the slowest sets the end. Each member's cost of a cycle is the
+    median of its last :data:`RECENT` cycles (its evaluation counter at each of its cycle
+    ends, :attr:`cycle_ends`; a median, so that the first cycle, which includes the
+    compaction from a loose start, or one avalanche does not set it); what it has left is
+    that cost times its cycles left, less what it has spent in its current cycle. The
+    evaluations are turned into seconds by the rate of the last :data:`RATE_WINDOW_S`
+    seconds of chunks: their sum over the members, for members run ``in_turn`` (a CPU,
+    where a finished member costs nothing), or the slowest member's alone at a member's
+    rate, for a batch (where every member going takes each iteration together). A member
+    with no cycle end recorded before its current cycle (a run resumed from a file that
+    kept none) is costed at its mean so far, its evaluations over its finished cycles and
+    half the current one, and a member in its first cycle at the others' median. Until a
+    rate is measured (the first two chunks) or before any member has finished a cycle, the
+    estimate is the median time of the last :data:`RECENT` ensemble cycles times the
+    cycles left. A resumed run counts what its results file recorded
+    (``past_cycle_times``, ``past_cycle_ends``), so the estimate shows from its first
+    line.
 
     Args:
       display: an object with ``update(text)`` to redraw the line on (default: a notebook's
         display handle when running in a Jupyter kernel and ``stream`` is the default).
+      in_turn: whether the members run in turn through each chunk (see above).
+      past_cycle_ends: per member, ``[cycle, evaluations]`` pairs: the member's
+        evaluation counter when it had finished that many cycles (:attr:`cycle_ends` of
+        the run resumed).
     """
 
     def __init__(self, n_cycles: int, p_max: float, *, first_cycle: int = 0, stream=None,
                  every: float = 10.0, enabled: bool = True, display=None,
-                 past_cycle_times=()):
+                 past_cycle_times=(), in_turn: bool = True, past_cycle_ends=None):
         self.n_cycles, self.p_max = n_cycles, p_max
         self.first_cycle = first_cycle
         self.display = display if display is not None else (
@@ -51,9 +73,79 @@ class Progress:
         self.every, self.enabled = every, enabled
         self.start = self.cycle_start = time.time()
         self.cycle_times: list[float] = [float(t) for t in past_cycle_times]
+        self.in_turn = in_turn
+        #: per member, {cycles finished: evaluation counter then} (host ints)
+        self.cycle_ends: list[dict[int, int]] | None = None if past_cycle_ends is None else [
+            {int(c): int(e) for c, e in pairs} for pairs in past_cycle_ends]
+        self._seen: np.ndarray | None = None  # per member, cycles finished at the last chunk
+        self._counted: np.ndarray | None = None  # and its evaluations then
+        self._info: tuple | None = None
+        self._rate_samples: collections.deque = collections.deque()
         self._last = 0.0
 
+    def watch(self, info: dict) -> None:
+        """Note each member's cycle ends and the evaluation rate: after every chunk, with
+        :func:`~jaxgran.protocol.cycle.progress_info`'s ``cycle``, ``evaluations`` and
+        ``done`` (before :meth:`step`, which shows the line)."""
+        now = time.time()
+        cycle = np.asarray(info["cycle"]).astype(int)
+        evaluations = np.asarray(info["evaluations"]).astype(int)
+        if self.cycle_ends is None or len(self.cycle_ends) != cycle.size:
+            # a fresh run counts from zero; a run resumed from a file without them does not
+            self.cycle_ends = [{0: 0} if self.first_cycle == 0 else {} for _ in cycle]
+        if self._seen is None:
+            self._seen = np.array([max(e) if e else c for e, c in zip(self.cycle_ends, cycle)])
+            self._counted = np.array([e[max(e)] if e else n
+                                      for e, n in zip(self.cycle_ends, evaluations)])
+        for k in np.flatnonzero(cycle > self._seen):
+            seen, before, crossed = int(self._seen[k]), int(self._counted[k]), int(cycle[k])
+            for c in range(seen + 1, crossed + 1):  # several in one chunk: shared evenly
+                self.cycle_ends[k][c] = before + (int(evaluations[k]) - before) * (
+                    c - seen) // (crossed - seen)
+        self._seen = np.maximum(self._seen, cycle)
+        self._counted = evaluations
+        self._rate_samples.append((now, int(evaluations.sum()), int(np.sum(~info["done"]))))
+        while len(self._rate_samples) > 2 and now - self._rate_samples[1][0] > RATE_WINDOW_S:
+            self._rate_samples.popleft()
+        self._info = (cycle, evaluations)
+
+    def cycle_costs(self) -> np.ndarray:
+        """Per member, the median evaluations of its last :data:`RECENT` finished cycles
+        (NaN where none is known)."""
+        costs = np.full(len(self.cycle_ends or []), np.nan)
+        for k, ends in enumerate(self.cycle_ends or []):
+            spent = [ends[c] - ends[c - 1] for c in sorted(ends) if c - 1 in ends]
+            if spent:
+                costs[k] = float(np.median(spent[-RECENT:]))
+        return costs
+
+    def _work_left(self) -> float | None:
+        if self._info is None or len(self._rate_samples) < 2:
+            return None
+        (t0, e0, _), (t1, e1, going) = self._rate_samples[0], self._rate_samples[-1]
+        if t1 <= t0 or e1 <= e0:
+            return None
+        cycle, evaluations = self._info
+        costs = self.cycle_costs()
+        with np.errstate(invalid="ignore", divide="ignore"):  # a member's mean so far
+            mean = np.where(cycle >= 1, evaluations / (cycle + 0.5), np.nan)
+        costs = np.where(np.isfinite(costs), costs, mean)
+        if not np.isfinite(costs).any():
+            return None
+        costs = np.where(np.isfinite(costs), costs, np.nanmedian(costs))
+        into = np.array([evaluations[k] - self.cycle_ends[k].get(int(c), evaluations[k])
+                         for k, c in enumerate(cycle)], float)
+        left = np.where(cycle < self.n_cycles,
+                        np.maximum(costs * (self.n_cycles - cycle) - into, 0.0), 0.0)
+        rate = (e1 - e0) / (t1 - t0)
+        if self.in_turn:
+            return float(left.sum() / rate)
+        return float(left.max() / (rate / max(going, 1)))
+
     def time_left(self, target: int) -> float | None:
+        work = self._work_left()
+        if work is not None:
+            return work
         if not self.cycle_times:
             return None
         per_cycle = float(np.median(self.cycle_times[-RECENT:]))

@@ -17,7 +17,7 @@ gain at these sizes) holding
 * ``keys_*``: the disk–disk contacts at each turning point (pair keys i * N + j,
   concatenated, with member / cycle / leg / offset index arrays);
 * ``checkpoint_leaf000 ...``: the complete in-flight state of the ensemble (every leaf of
-  :class:`jaxgran.protocol.inflight.Member`, in ``jax.tree_util`` order: configurations,
+  :class:`jaxgran.protocol.member.Member`, in ``jax.tree_util`` order: configurations,
   pair lists with their histories, relaxation and protocol state), from which ``jaxgran
   run`` resumes bit for bit; ``header["checkpoint"]`` records the buffer sizes.
 
@@ -70,7 +70,7 @@ def recorded_config(header: dict) -> dict:
 
 #: the header's lists with one entry per member (:meth:`Results.select` slices them)
 PER_MEMBER = ("seeds", "box", "evaluations", "idle_evaluations", "max_overlap_at_p_max",
-              "member_params")
+              "member_params", "cycle_end_evaluations")
 
 #: the row fields :meth:`Results.compact` keeps: those the per-cycle table, the analysis,
 #: the figures and the readout read

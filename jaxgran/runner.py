@@ -38,7 +38,7 @@ from jaxgran.protocol import COMPRESS, DECOMPRESS, cycle_table
 from jaxgran.protocol.cycle import Recorder, member_error, member_overlaps, progress_info
 from jaxgran.protocol.cycle import warn_flags
 from jaxgran.protocol.drive import CHUNK_ITERATIONS, ROW_CAPACITY, TURN_CAPACITY, drive
-from jaxgran.protocol.drive import start_members
+from jaxgran.protocol.drive import in_turn, start_members
 from jaxgran.protocol.training import STARTS_ABOVE_P_MAX
 from jaxgran.io.dump import TrajectoryDump
 from jaxgran.results import CYCLE_NUMBERING, FORMAT, UNITS, VERSION, Results
@@ -144,7 +144,9 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     header["checkpoint"] = dict(rows=ROW_CAPACITY, turns=TURN_CAPACITY)
     n_cycles = config.protocol.n_cycles
     shown = Progress(n_cycles, config.protocol.p_max, first_cycle=first, stream=stream,
-                     enabled=progress, past_cycle_times=header.get("cycle_wall_time_s", []))
+                     enabled=progress, past_cycle_times=header.get("cycle_wall_time_s", []),
+                     in_turn=in_turn(members),
+                     past_cycle_ends=header.get("cycle_end_evaluations"))
     if previous is not None and progress:
         shown.stream.write(f"resuming {out} after cycle {first}, with the time step it "
                            f"started with ({relax_time_step(r.relaxation):.4g})\n")
@@ -178,6 +180,8 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
         header["force_evaluations"] = int(np.sum(merged["iterations"]))
         header["evaluations"] = np.asarray(members_now.evaluations).tolist()
         header["idle_evaluations"] = np.asarray(members_now.idle_evaluations).tolist()
+        header["cycle_end_evaluations"] = [sorted(ends.items())
+                                           for ends in shown.cycle_ends or []]
         header["complete"] = done >= n_cycles
         header["finished"] = _now() if header["complete"] else None
         result = Results(header=header, rows=merged, table=table, contact_keys=keys,
@@ -205,6 +209,7 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
             save(members_now, saved["done"])
             raise too_large
         info = progress_info(members_now, n_cycles)
+        shown.watch(info)
         done = int(min(info["cycle"].min(), n_cycles))
         finished = any(leg == DECOMPRESS for _, _, leg, *_ in record.turns)
         if finished or done > saved["done"] or time.time() - saved["at"] > SAVE_EVERY_S:

@@ -163,7 +163,7 @@ def test_a_whole_batch_runs_on_when_a_member_finishes(monkeypatch):
     # cycle fills no turning-point buffer). The rows are those of short chunks.
     from jaxgran.protocol import drive
     from jaxgran.protocol.drive import ROW_CAPACITY
-    from jaxgran.protocol.inflight import IDLE
+    from jaxgran.protocol.member import IDLE
 
     monkeypatch.setattr(drive, "IN_TURN_PLATFORMS", ())
     loading = LoadingProtocol(p_max=10.0, strain_step=3e-3, n_cycles=1)
@@ -255,7 +255,7 @@ def test_the_running_batch_is_the_going_members_padded_to_a_power_of_two():
     from types import SimpleNamespace
 
     from jaxgran.protocol.drive import running_batch
-    from jaxgran.protocol.inflight import IDLE, MOVE, RELAX
+    from jaxgran.protocol.member import IDLE, MOVE, RELAX
 
     # members 0..9: five going (one idle but woken by its protocol), five finished
     phase = np.array([IDLE, RELAX, IDLE, MOVE, IDLE, IDLE, RELAX, IDLE, IDLE, RELAX])
@@ -282,7 +282,7 @@ def test_a_sharded_ensemble_shrinks_by_the_same_power_of_two_on_every_device():
     from types import SimpleNamespace
 
     from jaxgran.protocol.drive import running_batch
-    from jaxgran.protocol.inflight import IDLE, RELAX
+    from jaxgran.protocol.member import IDLE, RELAX
 
     class Spread:  # the members' leaves on two devices (what running_batch looks at)
         device_set = {"cpu:0", "cpu:1"}

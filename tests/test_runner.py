@@ -373,6 +373,12 @@ def test_members_run_in_turn_on_a_cpu_and_none_idles(straight):
     idle = np.asarray(results.header["idle_evaluations"])
     assert evaluations[0] != evaluations[1]
     assert np.all(idle == 0)
+    # each member's count at its cycle ends (the progress line's costing), from 0 to its
+    # last (two cycles ending in one chunk share its evaluations)
+    for ends, total in zip(results.header["cycle_end_evaluations"], evaluations):
+        cycles, counts = np.asarray(ends).T
+        assert list(cycles) == [0, 1, 2] and counts[0] == 0
+        assert np.all(np.diff(counts) > 0) and counts[-1] <= total
 
 
 @pytest.mark.integration

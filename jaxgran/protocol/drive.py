@@ -25,8 +25,8 @@ from jaxgran.pytrees import replace
 from jaxgran.engine import with_room
 from jaxgran.neighbors import PairList, PairListFns
 from jaxgran.protocol import ahead
-from jaxgran.protocol.inflight import (IDLE, Chunk, Member, init_member, run_chunk,
-                                      run_chunk_each)
+from jaxgran.protocol.inflight import Chunk, run_chunk, run_chunk_each
+from jaxgran.protocol.member import IDLE, Member, init_member
 from jaxgran.protocol.seam import NO_ERROR, NON_FINITE
 from jaxgran.relax import method
 
@@ -141,7 +141,7 @@ class ChunkRecord:
     """What the members recorded in one chunk (host arrays).
 
     Attributes:
-      rows: dict of arrays with a leading row axis (the :class:`~jaxgran.protocol.inflight.Row`
+      rows: dict of arrays with a leading row axis (the :class:`~jaxgran.protocol.member.Row`
         fields plus ``member``), each member's rows in order; ``cycle`` is the cycle n
         counted from 1, as the seed's A_n (the protocol clock's 0-based cycle + 1).
       turns: list of ``(member, cycle, leg, contact_keys, position, lo, hi)``, ``cycle``

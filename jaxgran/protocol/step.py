@@ -103,7 +103,8 @@ def quasi_static_step_batch(model: ContactModel, pair_fns: PairListFns, config,
     with :class:`SingleStep` as its protocol), the same per-iteration program as a
     training run, so a replay of a run's displacements retraces it.
     """
-    from jaxgran.protocol.inflight import init_member, run_to_idle
+    from jaxgran.protocol.inflight import run_to_idle
+    from jaxgran.protocol.member import init_member
 
     relaxer = method(model, config)
     protocol = SingleStep(axis=axis, affine=affine)
