@@ -40,9 +40,11 @@ class Progress:
     compaction from a loose start, or one avalanche does not set it); what it has left is
     that cost times its cycles left, less what it has spent in its current cycle. The
     evaluations are turned into seconds by the rate of the last :data:`RATE_WINDOW_S`
-    seconds of chunks: their sum over the members, for members run ``in_turn`` (a CPU,
-    where a finished member costs nothing), or the slowest member's alone at a member's
-    rate, for a batch (where every member going takes each iteration together). A member
+    seconds of chunks: for members run ``in_turn`` (a CPU, where a finished member costs
+    nothing) the sum over each device's block of members at one busy device's rate (the
+    ensemble is spread over ``devices`` in equal blocks, and the last block to finish sets
+    the end), for a batch (where every member going takes each iteration together) the
+    slowest member's alone at one member's rate. A member
     with no cycle end recorded before its current cycle (a run resumed from a file that
     kept none) is costed at its mean so far, its evaluations over its finished cycles and
     half the current one, and a member in its first cycle at the others' median. Until a
@@ -56,6 +58,7 @@ class Progress:
       display: an object with ``update(text)`` to redraw the line on (default: a notebook's
         display handle when running in a Jupyter kernel and ``stream`` is the default).
       in_turn: whether the members run in turn through each chunk (see above).
+      devices: how many devices the members are spread over, in equal blocks.
       past_cycle_ends: per member, ``[cycle, evaluations]`` pairs: the member's
         evaluation counter when it had finished that many cycles (:attr:`cycle_ends` of
         the run resumed).
@@ -63,7 +66,8 @@ class Progress:
 
     def __init__(self, n_cycles: int, p_max: float, *, first_cycle: int = 0, stream=None,
                  every: float = 10.0, enabled: bool = True, display=None,
-                 past_cycle_times=(), in_turn: bool = True, past_cycle_ends=None):
+                 past_cycle_times=(), in_turn: bool = True, devices: int = 1,
+                 past_cycle_ends=None):
         self.n_cycles, self.p_max = n_cycles, p_max
         self.first_cycle = first_cycle
         self.display = display if display is not None else (
@@ -73,7 +77,7 @@ class Progress:
         self.every, self.enabled = every, enabled
         self.start = self.cycle_start = time.time()
         self.cycle_times: list[float] = [float(t) for t in past_cycle_times]
-        self.in_turn = in_turn
+        self.in_turn, self.devices = in_turn, devices
         #: per member, {cycles finished: evaluation counter then} (host ints)
         self.cycle_ends: list[dict[int, int]] | None = None if past_cycle_ends is None else [
             {int(c): int(e) for c, e in pairs} for pairs in past_cycle_ends]
@@ -104,7 +108,10 @@ class Progress:
                     c - seen) // (crossed - seen)
         self._seen = np.maximum(self._seen, cycle)
         self._counted = evaluations
-        self._rate_samples.append((now, int(evaluations.sum()), int(np.sum(~info["done"]))))
+        going = ~np.asarray(info["done"])
+        busy = (sum(bool(b.any()) for b in np.array_split(going, self.devices))
+                if self.in_turn else int(going.sum()))
+        self._rate_samples.append((now, int(evaluations.sum()), busy))
         while len(self._rate_samples) > 2 and now - self._rate_samples[1][0] > RATE_WINDOW_S:
             self._rate_samples.popleft()
         self._info = (cycle, evaluations)
@@ -122,8 +129,11 @@ class Progress:
     def _work_left(self) -> float | None:
         if self._info is None or len(self._rate_samples) < 2:
             return None
-        (t0, e0, _), (t1, e1, going) = self._rate_samples[0], self._rate_samples[-1]
-        if t1 <= t0 or e1 <= e0:
+        samples = np.array(self._rate_samples, float)
+        # evaluations per second of one busy device (in turn) or one going member (batch)
+        spent = float(np.sum(samples[:-1, 2] * np.diff(samples[:, 0])))
+        done = samples[-1, 1] - samples[0, 1]
+        if spent <= 0 or done <= 0:
             return None
         cycle, evaluations = self._info
         costs = self.cycle_costs()
@@ -137,10 +147,10 @@ class Progress:
                          for k, c in enumerate(cycle)], float)
         left = np.where(cycle < self.n_cycles,
                         np.maximum(costs * (self.n_cycles - cycle) - into, 0.0), 0.0)
-        rate = (e1 - e0) / (t1 - t0)
-        if self.in_turn:
-            return float(left.sum() / rate)
-        return float(left.max() / (rate / max(going, 1)))
+        rate = done / spent
+        if self.in_turn:  # each device its own block of members, one after another
+            return float(max(b.sum() for b in np.array_split(left, self.devices)) / rate)
+        return float(left.max() / rate)
 
     def time_left(self, target: int) -> float | None:
         work = self._work_left()

@@ -145,7 +145,7 @@ def _train(config: Config, out, previous, packings, *, progress, stream, chunk_i
     n_cycles = config.protocol.n_cycles
     shown = Progress(n_cycles, config.protocol.p_max, first_cycle=first, stream=stream,
                      enabled=progress, past_cycle_times=header.get("cycle_wall_time_s", []),
-                     in_turn=in_turn(members),
+                     in_turn=in_turn(members), devices=len(devices),
                      past_cycle_ends=header.get("cycle_end_evaluations"))
     if previous is not None and progress:
         shown.stream.write(f"resuming {out} after cycle {first}, with the time step it "

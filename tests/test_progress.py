@@ -112,7 +112,11 @@ def test_the_time_left_is_costed_member_by_member(monkeypatch):
     batch = Progress(10, 2.0, stream=io.StringIO(), display=_Line(), in_turn=False)
     _paced(batch, clock, 8, [1000, 4000])
     assert batch.time_left(3) == pytest.approx(32000 / 100)
-    # the ensemble-cycle estimate would have said 8 cycles x 40 s for either
+    # spread over two devices, one member each: the slow one's 32000 at one device's 100
+    spread = Progress(10, 2.0, stream=io.StringIO(), display=_Line(), devices=2)
+    _paced(spread, clock, 8, [1000, 4000])
+    assert spread.time_left(3) == pytest.approx(32000 / 100)
+    # the ensemble-cycle estimate would have said 8 cycles x 40 s for any of them
     line = _Line()
     shown.display = line
     shown.step(_info(target=3))
