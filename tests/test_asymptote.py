@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxgran.analysis.asymptote import fit_with_a_inf, measured_a_inf
+from jaxgran.analysis.asymptote import a_inf_margin, fit_with_a_inf, measured_a_inf
 from jaxgran.analysis.report import analyze, format_report
 from jaxgran.config import Config
 from jaxgran.results import Results
@@ -64,6 +64,24 @@ def test_the_report_prints_the_fixed_fit():
     assert fixed["ok"] and fixed["offset"] == 0.0 and fixed["a_inf"]["a_inf"] == 1e-5
     text = format_report(analysis)
     assert "A_n - A_inf = B n^-theta with A_inf = 1e-05" in text
+
+
+def test_an_a_inf_not_below_the_trained_loops_is_flagged():
+    rng = np.random.default_rng(3)
+    n = np.arange(1, 41)
+    area = (0.012 + 0.095 * n**-1.0) * rng.lognormal(0.0, 0.03, (10, 40))
+    good = a_inf_margin(area, 0.012, 5e-4, n_min=2)
+    assert good["below"] and good["above"] == good["cycles"] == 39 and good["sigma"] > 2
+    assert good["last_mean"] == pytest.approx(area[:, -10:].mean())
+    # an A_inf at the late loops' level (a perturbation that has not levelled off below
+    # them): the late cycles straddle it
+    late = float(area[:, -10:].mean())
+    bad = a_inf_margin(area, late, 5e-4, n_min=2)
+    assert not bad["below"] and abs(bad["sigma"]) < 1 and bad["above"] < bad["cycles"]
+    res = synthetic_results(cycles=8, members=3)
+    text = format_report(analyze(res, n_boot=20, a_inf=dict(
+        a_inf=float(res.table["area"].max()), sem=0.0, source="given")))
+    assert "NOT below the trained loops" in text and "> A_inf in 0 of 8" in text
 
 
 def test_cli_a_inf_from(tmp_path):

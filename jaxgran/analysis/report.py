@@ -118,7 +118,7 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
         fits["compaction_members"] = member_compaction_exponents(table["compaction"],
                                                                  n_min=n_min)
     if a_inf is not None:
-        from jaxgran.analysis.asymptote import fit_with_a_inf, regular_area
+        from jaxgran.analysis.asymptote import a_inf_margin, fit_with_a_inf, regular_area
 
         regular = regular_area(results)  # a run perturbed later: its regular cycles only
         fixed, shifted = (fit_with_a_inf(regular, a_inf["a_inf"], a_inf["sem"],
@@ -126,6 +126,9 @@ def analyze(results, *, n_min: int = 1, n_boot: int = 200, seed: int = 0,
                           if regular.shape[1] - (n_min - 1) >= 3 else (None, {}))
         fits["area_fixed"] = dict(_fit_dict(fixed, 3 + n_min - 1, regular.shape[1]),
                                   a_inf=a_inf, **shifted)
+        if regular.shape[1] - (n_min - 1) >= 1:
+            fits["area_fixed"]["margin"] = a_inf_margin(regular, a_inf["a_inf"],
+                                                        a_inf["sem"], n_min=n_min)
     from jaxgran.analysis.asymptote import measured_a_inf, perturbed_cycles
 
     if perturbed_cycles(results).size - (n_min - 1) >= 2:  # a perturbed run: A_inf itself
@@ -274,6 +277,16 @@ def format_report(analysis: dict) -> str:
         if f.get("ok") and a["sem"] > 0:
             lines.append(f"  theta at A_inf -+ its sem: {_num(f.get('theta_low'), '.4f')} .. "
                          f"{_num(f.get('theta_high'), '.4f')}")
+        g = f.get("margin")
+        if g is not None:
+            lines.append(
+                f"  A_inf against the trained loops: <A_n> > A_inf in {g['above']} of "
+                f"{g['cycles']} fitted cycles; the last {g['last']} cycles' <A_n> = "
+                f"{g['last_mean']:.4g} +- {g['last_sem']:.2g}, {_num(g['sigma'], '.1f')} sigma "
+                f"above A_inf" + ("" if g["below"] else
+                                  " (NOT below the trained loops: A_n - A_inf is noise at "
+                                  "the late cycles and theta measures nothing; the "
+                                  "perturbed loops must level off below the trained ones)"))
     if r.get("n_min", 1) <= 1 and any(f.get("ok") for f in fits.values()):
         lines += ["note: the fits start at cycle 1, which holds the compaction of the loose "
                   "random start (a transient, not the trained response): it can pull A_inf "
