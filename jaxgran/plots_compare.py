@@ -7,7 +7,9 @@ runs whose results files are too large to keep can still be compared through the
 analysis. Points are placed at the run's N (disks per member), coloured by μ, with the bars
 the bootstrap errors over members; the seed's values (N = 4000, 10 configurations) are the
 stars. Where a run has a fit with a measured A_∞ (``area_fixed``) its θ is drawn beside the
-free fit's, as an open marker. Reduced units do not enter: exponents are dimensionless.
+free fit's, as an open marker, unless that A_∞ is not below the run's trained loops (its
+``margin``, :func:`jaxgran.analysis.asymptote.a_inf_margin`): then that θ measures nothing
+and is left out. Reduced units do not enter: exponents are dimensionless.
 
 Example::
 
@@ -51,6 +53,12 @@ def _exponent(fit):
     return float(fit["exponent"]), float(fit.get("exponent_err", np.nan))
 
 
+def _held(fit):
+    """θ with a measured A_∞ held, None where that A_∞ is not below the trained loops."""
+    margin = (fit or {}).get("margin")
+    return None if margin is not None and not margin.get("below") else _exponent(fit)
+
+
 def exponent_points(analyses) -> list[dict]:
     """One dict per analysis: name, N, members, μ, cycles, n_min, and (value, error)
     pairs ``theta``, ``theta_fixed`` (with a measured A_∞) and ``b``, None where a fit is
@@ -62,7 +70,7 @@ def exponent_points(analyses) -> list[dict]:
                            mu=float(run["mu"]), cycles=run.get("cycles"),
                            n_min=int(run.get("n_min", 1)),
                            theta=_exponent(fits.get("area")),
-                           theta_fixed=_exponent(fits.get("area_fixed")),
+                           theta_fixed=_held(fits.get("area_fixed")),
                            b=_exponent(fits.get("compaction"))))
     return points
 

@@ -182,3 +182,19 @@ def test_area_and_compaction_figures_show_the_seeds_slope_beside_the_fit():
         x, y = (np.asarray(v, float) for v in lines[name].get_data())
         assert np.allclose(x * y, x[0] * y[0])  # a 1/n line
         assert any(k.startswith("fit:") for k in lines)
+
+
+def test_the_comparison_leaves_out_a_theta_whose_held_a_inf_is_above_the_loops():
+    from jaxgran.plots_compare import exponent_points
+
+    res = synthetic_results(8)
+    below = analyze(res, n_boot=8, a_inf=dict(a_inf=0.0, sem=0.0, source="given"))
+    late = float(np.asarray(res.table["area"])[:, -3:].mean())  # the last loops' level
+    above = analyze(res, n_boot=8, a_inf=dict(a_inf=late, sem=0.0, source="given"))
+    assert below["fits"]["area_fixed"]["margin"]["below"]
+    # the fit itself goes through: only the margin leaves its theta out
+    assert above["fits"]["area_fixed"]["ok"]
+    assert not above["fits"]["area_fixed"]["margin"]["below"]
+    kept, left_out = exponent_points([below, above])
+    assert kept["theta_fixed"][0] == below["fits"]["area_fixed"]["exponent"]
+    assert left_out["theta_fixed"] is None and left_out["theta"] is not None

@@ -116,7 +116,7 @@ def fit_with_a_inf(area, a_inf: float, a_inf_sem: float = 0.0, *, n_min: int = 1
     return boot, shifted
 
 
-#: the trained cycles whose mean loop area :func:`a_inf_margin` sets against A_∞
+#: the last trained cycles whose mean loop area :func:`a_inf_margin` sets against A_∞
 LAST_CYCLES = 10
 
 
@@ -134,18 +134,20 @@ def a_inf_margin(area, a_inf: float, a_inf_sem: float = 0.0, *, n_min: int = 1) 
     Returns:
       ``above``: how many of the fitted cycles (n >= ``n_min``) have an ensemble-mean A_n
       above A_∞, of ``cycles``; ``last_mean``, ``last_sem``: the mean over members of each
-      member's mean A_n over the last :data:`LAST_CYCLES` cycles, and its s.e.m.;
+      member's mean A_n over the ``last`` cycles (:data:`LAST_CYCLES`, or the last
+      quarter of a shorter run), and its s.e.m.;
       ``sigma``: (last_mean − A_∞) over their combined s.e.m.; ``below``: sigma >= 2.
     """
     area = np.asarray(area, float)
     fitted = area[:, n_min - 1:].mean(axis=0)
-    late = area[:, -LAST_CYCLES:].mean(axis=1)
+    last = max(1, min(LAST_CYCLES, area.shape[1] // 4))
+    late = area[:, -last:].mean(axis=1)
     last_sem = float(late.std(ddof=1) / np.sqrt(late.size)) if late.size > 1 else 0.0
     error = float(np.hypot(last_sem, a_inf_sem))
     sigma = (float(late.mean()) - a_inf) / error if error > 0 else float("nan")
     return dict(above=int(np.sum(fitted > a_inf)), cycles=int(fitted.size),
-                last_mean=float(late.mean()), last_sem=last_sem, last=min(
-                    LAST_CYCLES, area.shape[1]), sigma=sigma, below=bool(sigma >= 2))
+                last_mean=float(late.mean()), last_sem=last_sem, last=last, sigma=sigma,
+                below=bool(sigma >= 2))
 
 
 def a_inf_of(spec, *, skip: int = 0) -> dict:
