@@ -338,7 +338,8 @@ def bootstrap_power_law(n, samples, *, offset=True, n_boot=200, seed=0, n_min=1,
             f"points; spread over the rest" if len(good) >= 2 else
             f"only {len(good)} of {n_boot} resamples converged: no spread (NaN)")
     if len(good) >= 2:
-        std = good.std(0, ddof=1)
+        with np.errstate(over="ignore"):  # a resample's runaway amplitude: its spread is inf
+            std = good.std(0, ddof=1)
         low, high = np.percentile(good, [50 * (1 - confidence), 50 * (1 + confidence)], 0)
         intervals = [(float(lo), float(hi)) for lo, hi in zip(low, high)]
     else:
