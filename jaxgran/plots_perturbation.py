@@ -3,7 +3,9 @@
 :func:`plot_memory` (``fig_memory.png``) draws on one log-log panel, against the cycle n:
 
 * the regular run's A_n − A_∞ (circles), with A_∞ measured by a perturbed run held, and the
-  fit B n^−θ of :func:`jaxgran.analysis.asymptote.fit_with_a_inf`;
+  fit B n^−θ of :func:`jaxgran.analysis.asymptote.fit_with_a_inf` (dotted, and the title
+  says so in red, where that A_∞ is not below the trained loops:
+  :func:`~jaxgran.analysis.asymptote.a_inf_margin`);
 * the perturbed run's A_n (squares: the seed's blue squares), flat at A_∞, with the band
   A_∞ ± its standard error;
 * optionally a run whose memory was destroyed mid-training (``[perturbation].from_cycle``
@@ -16,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgran.analysis.asymptote import (fit_with_a_inf, measured_a_inf, perturbed_cycles,
-                                        regular_area)
+from jaxgran.analysis.asymptote import (a_inf_margin, fit_with_a_inf, measured_a_inf,
+                                        perturbed_cycles, regular_area)
 from jaxgran.analysis.report import cycle_summary
 from jaxgran.plots import InlineFigure, NothingToPlot, integer_n_axis
 
@@ -50,16 +52,19 @@ def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1, skip: int
     ax.errorbar(n[shown], (mean - a["a_inf"])[shown], yerr=np.nan_to_num(sem[shown]),
                 fmt="o", color="tab:red", ms=4, capsize=2,
                 label=fr"regular ({_name(regular)}): $A_n - A_\infty$")
+    margin = a_inf_margin(area, a["a_inf"], a["sem"], n_min=n_min)
     if area.shape[1] - (n_min - 1) >= 3:
         boot, _ = fit_with_a_inf(area, a["a_inf"], a["sem"], n_min=n_min, n_boot=50)
         if boot.fit.converged:
+            void = "" if margin["below"] else " (measures nothing)"
             grid = np.geomspace(max(n_min, 1), n.max(), 100)
             err = boot.exponent_std
             pm = "" if not np.isfinite(err) else fr" $\pm$ {err:.2f}"
-            ax.plot(grid, boot.fit.amplitude * grid ** -boot.fit.exponent, "-",
+            ax.plot(grid, boot.fit.amplitude * grid ** -boot.fit.exponent,
                     color="tab:red", lw=1,
+                    ls="-" if margin["below"] else ":",
                     label=fr"fit {boot.fit.amplitude:.3g} $n^{{-\theta}}$, "
-                          fr"$\theta$ = {boot.fit.exponent:.2f}{pm}")
+                          fr"$\theta$ = {boot.fit.exponent:.2f}{pm}{void}")
     pn, pmean, psem = _mean_sem(perturbed)
     sel = pn >= perturbed_cycles(perturbed)[0] + 1  # all its perturbed cycles
     ax.errorbar(pn[sel], pmean[sel], yerr=np.nan_to_num(psem[sel]), fmt="s",
@@ -84,7 +89,10 @@ def plot_memory(regular, perturbed, destroyed=None, *, n_min: int = 1, skip: int
     integer_n_axis(ax, np.array([1.0, top]))
     ax.set_ylabel(r"loop area [force/length]")
     ax.set_title("memory and its erasure: regular loops against the acoustically "
-                 "measured $A_\\infty$\n(ensemble means $\\pm$ s.e.m.; reduced units)",
-                 fontsize=9)
+                 "measured $A_\\infty$\n(ensemble means $\\pm$ s.e.m.; reduced units)"
+                 + ("" if margin["below"] else
+                    f"\n$A_\\infty$ is NOT below the trained loops (last {margin['last']} "
+                    f"cycles: {margin['sigma']:.1f}$\\sigma$ above it): no $\\theta$"),
+                 fontsize=9, color="black" if margin["below"] else "tab:red")
     ax.legend(fontsize=7)
     return fig

@@ -117,6 +117,13 @@ def test_the_memory_figure_draws_all_three_curves():
     assert any("perturbed from cycle 11" in t for t in labels)
     theta = [t for t in labels if t.startswith("fit")][0]
     assert abs(float(theta.split("= ")[1].split(" ")[0]) - 1.0) < 0.15
+    assert "NOT below" not in ax.get_title() and "measures nothing" not in theta
+    # perturbed loops level with the late trained ones: the figure says the fit is void
+    level = _results(np.full((4, 8), regular.table["area"][:, -5:].mean()), 1)
+    ax = plot_memory(regular, level).axes[0]
+    assert "NOT below the trained loops" in ax.get_title()
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(t.startswith("fit") and "measures nothing" in t for t in labels)
 
 
 def test_analyze_reports_a_perturbed_runs_own_a_inf():
